@@ -1,0 +1,71 @@
+"""Orbax checkpoints of pytrees (train states, policies), with clear errors.
+
+A checkpoint folder holds numbered steps (``<dir>/<step>/``) written synchronously, so a
+run killed at any moment leaves the previous complete step readable. Pytrees are saved
+as Flax state dicts (plain nested dicts of arrays) and restored into the structure of a
+freshly built ``target``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, incomplete or does not match the model."""
+
+
+def _manager(directory: Path, keep: int | None = None, create: bool = True) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=create, enable_async_checkpointing=False
+    )
+    return ocp.CheckpointManager(os.fspath(Path(directory).absolute()), options=options)
+
+
+def save(directory: Path, step: int, tree: Any, keep: int | None = None) -> None:
+    """Write ``tree`` as step ``step`` under ``directory`` (keeping the newest ``keep``)."""
+    state = jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
+    with _manager(directory, keep) as mgr:
+        mgr.save(step, args=ocp.args.StandardSave(state), force=True)
+        mgr.wait_until_finished()
+
+
+def latest_step(directory: Path) -> int | None:
+    """Newest complete step in ``directory``, or None when there is none."""
+    if not Path(directory).is_dir():
+        return None
+    with _manager(directory, create=False) as mgr:
+        return mgr.latest_step()
+
+
+def restore(directory: Path, target: Any, step: int | None = None) -> tuple[int, Any]:
+    """Restore step ``step`` (default: newest) into the structure of ``target``.
+
+    Raises ``CheckpointError`` with one clear line when the folder has no checkpoint, or
+    when the stored arrays do not match ``target`` (other task, network or seeds).
+    """
+    directory = Path(directory)
+    step = latest_step(directory) if step is None else step
+    if step is None:
+        raise CheckpointError(f"no checkpoint found in {directory}")
+    abstract = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype),
+        flax.serialization.to_state_dict(target),
+    )
+    try:
+        with _manager(directory, create=False) as mgr:
+            restored = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+    except Exception as err:  # orbax raises many types; the user needs one line
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"checkpoint {directory}/{step} cannot be read or does not match this "
+            f"configuration ({type(err).__name__}: {first[:200]})"
+        ) from None
+    return step, flax.serialization.from_state_dict(target, restored)

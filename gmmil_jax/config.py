@@ -1,0 +1,258 @@
+"""Typed, frozen configuration, per-task presets, and the command line built from them.
+
+Every field carries a one-line docstring (the string literal under it); ``--help`` is
+generated from those, so the flags never drift from the dataclasses. Nested configs
+become dotted flags: ``TrainConfig.trpo.max_kl`` is ``--trpo.max-kl``.
+
+Presets are ``dataclasses.replace`` of the defaults; ``preset(task)`` gives the
+protocol's settings for a task (../shared/reference/hyperparameters.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import functools
+import inspect
+import json
+import textwrap
+import types
+import typing
+from typing import Any, Literal, Optional
+
+
+@dataclasses.dataclass(frozen=True)
+class TRPOConfig:
+    """Trust-region policy step (GAIL's settings)."""
+
+    max_kl: float = 0.01
+    """Trust-region radius: mean KL(old ‖ new) targeted by the natural step."""
+    cg_iters: int = 10
+    """Conjugate-gradient iterations for F⁻¹g."""
+    cg_damping: float = 0.1
+    """Damping δ added to the Fisher matrix: (F + δI)."""
+    fvp_fraction: float = 0.1
+    """Fraction of the batch (random) used for Fisher-vector products."""
+    max_backtracks: int = 10
+    """Line-search halvings of the full step before giving up (no update)."""
+    accept_ratio: float = 0.1
+    """Accept a step whose gain is at least this fraction of the predicted gain."""
+    entropy_coef: float = 0.0
+    """Weight λ of the causal-entropy bonus in the surrogate."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ValueConfig:
+    """Value-function fit (Adam on normalised targets; substitute for GAIL's TR step)."""
+
+    lr: float = 1e-3
+    """Adam learning rate."""
+    epochs: int = 5
+    """Passes over the batch per iteration."""
+    minibatches: int = 10
+    """Minibatches per pass."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run (or several seeds of it, vmapped)."""
+
+    env: str = "cartpole"
+    """Task name (see gmmil_jax.envs.names())."""
+    algo: Literal["true-reward"] = "true-reward"
+    """Reward source: 'true-reward' trains on the task reward (imitation algorithms plug in here)."""
+    seed: int = 0
+    """First random seed; runs use seed, seed+1, …"""
+    num_seeds: int = 1
+    """Independent runs trained side by side (vmapped in one compiled program)."""
+    iterations: int = 300
+    """Training iterations (one batch of env steps and one policy update each)."""
+    chunk_size: int = 25
+    """Iterations per compiled chunk; logging and checkpoints happen between chunks."""
+    num_envs: int = 50
+    """Parallel environments per run."""
+    rollout_length: int = 100
+    """Steps per environment per iteration (batch = num_envs × rollout_length)."""
+    gamma: float = 0.995
+    """Discount factor γ."""
+    gae_lambda: float = 0.97
+    """GAE λ."""
+    normalize_advantages: bool = True
+    """Standardise advantages over the batch before the policy step."""
+    policy_hidden: tuple[int, ...] = (100, 100)
+    """Hidden layer widths of the policy MLP (tanh)."""
+    value_hidden: tuple[int, ...] = (100, 100)
+    """Hidden layer widths of the value MLP (tanh)."""
+    trpo: TRPOConfig = TRPOConfig()
+    """Policy step settings."""
+    value: ValueConfig = ValueConfig()
+    """Value fit settings."""
+    eval_episodes: int = 50
+    """Episodes of the true reward per evaluation."""
+    eval_every: int = 1
+    """Evaluate every this many chunks (0: only at the end)."""
+    eval_deterministic: bool = False
+    """Evaluate with the mode of the policy instead of sampling from it."""
+    run_dir: str = "runs"
+    """Folder that holds one sub-folder per run."""
+    name: Optional[str] = None
+    """Run name (default: <env>-<algo>-<timestamp>)."""
+    keep_checkpoints: int = 2
+    """Checkpoints kept per run (one is written after every chunk)."""
+
+    @property
+    def batch_size(self) -> int:
+        """State-action pairs per iteration and run."""
+        return self.num_envs * self.rollout_length
+
+
+# ----------------------------------------------------------------------------- presets
+
+_PRESETS: dict[str, dict[str, Any]] = {
+    # 5,000 pairs per iteration, 300 iterations (hyperparameters.md, classic control).
+    "cartpole": dict(num_envs=50, rollout_length=100, iterations=300),
+    "acrobot": dict(num_envs=50, rollout_length=100, iterations=300),
+    "mountaincar": dict(num_envs=50, rollout_length=100, iterations=300),
+}
+
+
+def preset(task: str, **overrides: Any) -> TrainConfig:
+    """Protocol defaults for ``task``, then ``overrides`` (nested configs may be dicts)."""
+    base = dataclasses.replace(TrainConfig(), env=task, **_PRESETS.get(task, {}))
+    return replace(base, **overrides)
+
+
+def replace(config: Any, **changes: Any) -> Any:
+    """``dataclasses.replace`` that also accepts dicts for nested dataclass fields."""
+    fixed = {}
+    for name, value in changes.items():
+        current = getattr(config, name)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            value = replace(current, **value)
+        fixed[name] = value
+    return dataclasses.replace(config, **fixed)
+
+
+# ----------------------------------------------------------------------------- (de)serialise
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """Plain JSON-able dict (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Inverse of ``to_dict``; unknown keys are an error (a config of another version)."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {sorted(unknown)}")
+    kwargs = {}
+    for name, value in data.items():
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            value = from_dict(tp, value)
+        elif typing.get_origin(tp) is tuple:
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of dataclass ``cls`` (read from its source)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant):
+                docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
+    """Add one ``--flag`` per (nested) field of ``cls``, with its docstring as help."""
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        dest = prefix + f.name
+        flag = "--" + dest.replace("_", "-")
+        default = getattr(defaults, f.name)
+        help_text = docs.get(f.name, "")
+        if dataclasses.is_dataclass(tp):
+            add_config_arguments(parser, tp, prefix=dest + ".")
+            continue
+        kwargs: dict[str, Any] = dict(dest=dest, default=argparse.SUPPRESS)
+        origin = typing.get_origin(tp)
+        args = typing.get_args(tp)
+        if tp is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif origin is Literal:
+            kwargs["choices"] = list(args)
+        elif origin is tuple:
+            kwargs.update(nargs="+", type=args[0])
+        elif origin in (typing.Union, types.UnionType):
+            inner = [a for a in args if a is not type(None)][0]
+            kwargs["type"] = inner
+        else:
+            kwargs["type"] = tp
+        parser.add_argument(flag, help=f"{help_text} (default: {default})", **kwargs)
+
+
+def config_from_args(cls: type, namespace: argparse.Namespace, base: Any) -> Any:
+    """Apply the flags present in ``namespace`` (dotted names) on top of ``base``."""
+    changes: dict[str, Any] = {}
+    for dest, value in vars(namespace).items():
+        parts = dest.split(".")
+        if not hasattr(base, parts[0]):
+            continue
+        node = changes
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = tuple(value) if isinstance(value, list) else value
+    return replace(base, **changes)
+
+
+def validate(config: TrainConfig) -> None:
+    """Raise ``ValueError`` with one clear line for values that cannot work."""
+    positive = {
+        "num_seeds": config.num_seeds,
+        "iterations": config.iterations,
+        "chunk_size": config.chunk_size,
+        "num_envs": config.num_envs,
+        "rollout_length": config.rollout_length,
+        "eval_episodes": config.eval_episodes,
+        "value.epochs": config.value.epochs,
+        "value.minibatches": config.value.minibatches,
+        "trpo.cg_iters": config.trpo.cg_iters,
+        "trpo.max_backtracks": config.trpo.max_backtracks,
+        "keep_checkpoints": config.keep_checkpoints,
+    }
+    for name, value in positive.items():
+        if value <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if not 0.0 < config.gamma <= 1.0:
+        raise ValueError(f"--gamma must be in (0, 1], got {config.gamma}")
+    if not 0.0 <= config.gae_lambda <= 1.0:
+        raise ValueError(f"--gae-lambda must be in [0, 1], got {config.gae_lambda}")
+    if config.trpo.max_kl <= 0:
+        raise ValueError(f"--trpo.max-kl must be positive, got {config.trpo.max_kl}")
+    if not 0.0 < config.trpo.fvp_fraction <= 1.0:
+        raise ValueError(f"--trpo.fvp-fraction must be in (0, 1], got {config.trpo.fvp_fraction}")
+    if config.value.minibatches > config.batch_size:
+        raise ValueError(
+            f"--value.minibatches ({config.value.minibatches}) exceeds the batch "
+            f"({config.batch_size} pairs)"
+        )
+    if config.eval_every < 0:
+        raise ValueError(f"--eval-every must be ≥ 0, got {config.eval_every}")
+    if any(w <= 0 for w in config.policy_hidden + config.value_hidden):
+        raise ValueError("hidden layer widths must be positive")

@@ -1,0 +1,127 @@
+"""Collecting experience and evaluating policies, under ``lax.scan``.
+
+``rollout`` steps a ``BatchedEnv`` for T steps with a stochastic policy and returns a
+time-major ``Transition`` ``[T, B, ...]``. ``evaluate`` runs ``E`` fresh episodes (one
+per environment copy) to their end and returns their undiscounted returns.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from gmmil_jax.envs import BatchedEnv, State
+from gmmil_jax.networks import ObsStats, PolicyNetwork
+
+ActFn = Callable[[jax.Array, jax.Array], jax.Array]
+"""``act(key, obs [B, obs_dim]) -> actions [B, ...]``."""
+
+
+@flax.struct.dataclass
+class Transition:
+    """One batch of experience, time-major.
+
+    ``obs [T, B, obs_dim]`` is what the policy saw, ``action [T, B] (int32) or
+    [T, B, act_dim]``, ``next_obs [T, B, obs_dim]`` the observation each step reached
+    before any auto-reset (for bootstrapping truncated episodes), ``reward,
+    terminated, truncated, done [T, B]`` float32, ``log_prob [T, B]`` the sampling
+    policy's log π(a|s), and ``episode_return, episode_length [T, B]`` the finished
+    episode's figures where ``done`` (else 0).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    done: jax.Array
+    next_obs: jax.Array
+    log_prob: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+
+
+def rollout(
+    env: BatchedEnv,
+    policy: PolicyNetwork,
+    params,
+    stats: ObsStats,
+    env_state: State,
+    key: jax.Array,
+    length: int,
+) -> tuple[State, Transition]:
+    """Step ``env`` ``length`` times sampling actions from ``policy``; time-major output."""
+
+    def step(env_state, key):
+        dist_params = policy.apply(params, stats, env_state.obs)
+        action = policy.dist.sample(key, dist_params)
+        log_prob = policy.dist.log_prob(dist_params, action)
+        nxt = env.step(env_state, action)
+        tr = Transition(
+            obs=env_state.obs,
+            action=action,
+            reward=nxt.reward,
+            terminated=nxt.info["terminated"],
+            truncated=nxt.info["truncated"],
+            done=nxt.done,
+            next_obs=nxt.info["final_obs"],
+            log_prob=log_prob,
+            episode_return=nxt.metrics["episode_return"],
+            episode_length=nxt.metrics["episode_length"],
+        )
+        return nxt, tr
+
+    return jax.lax.scan(step, env_state, jax.random.split(key, length))
+
+
+def policy_act_fn(policy: PolicyNetwork, params, stats: ObsStats, deterministic: bool) -> ActFn:
+    """``act(key, obs)`` of a policy: a sample, or the mode when ``deterministic``."""
+
+    def act(key, obs):
+        dist_params = policy.apply(params, stats, obs)
+        return policy.dist.mode(dist_params) if deterministic else policy.dist.sample(key, dist_params)
+
+    return act
+
+
+def random_act_fn(env: BatchedEnv) -> ActFn:
+    """Uniformly random actions: a uniform discrete choice, or uniform in the action box."""
+    spec = env.spec
+
+    def act(key, obs):
+        shape = obs.shape[:-1]
+        if spec.discrete:
+            return jax.random.randint(key, shape, 0, spec.action_dim, jnp.int32)
+        return jax.random.uniform(
+            key, shape + (spec.action_dim,), jnp.float32, spec.action_low, spec.action_high
+        )
+
+    return act
+
+
+def evaluate(env: BatchedEnv, act: ActFn, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Returns and lengths ``[E]`` of the first episode of each of ``E = env.num_envs`` copies.
+
+    Every copy starts from a fresh reset and runs ``env.max_episode_steps`` steps, so each
+    finishes at least one episode (by termination or by the time limit).
+    """
+    k_reset, k_run = jax.random.split(key)
+    state = env.reset(k_reset)
+    n = env.num_envs
+
+    def step(carry, key):
+        state, returns, lengths, finished = carry
+        nxt = env.step(state, act(key, state.obs))
+        first = (nxt.done > 0) & ~finished
+        returns = jnp.where(first, nxt.metrics["episode_return"], returns)
+        lengths = jnp.where(first, nxt.metrics["episode_length"], lengths)
+        return (nxt, returns, lengths, finished | (nxt.done > 0)), None
+
+    init = (state, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.float32), jnp.zeros(n, bool))
+    (_, returns, lengths, _), _ = jax.lax.scan(
+        step, init, jax.random.split(k_run, env.max_episode_steps)
+    )
+    return returns, lengths

@@ -1,0 +1,446 @@
+"""The trainer: one compiled chunk of iterations, vmapped over seeds, and the host loop.
+
+One iteration (``Trainer.iteration``, per run):
+
+    rollout (T × B env steps) → cost.reward → GAE → trpo_step → fit_value → cost.update
+
+``Trainer.chunk`` scans ``K`` iterations and is ``jit(vmap(·))`` over the leading seed
+axis of the ``TrainState``; it is the only large compiled program. ``train`` (host)
+loops over chunks: metrics to ``metrics.jsonl``, a progress line, an evaluation, and a
+checkpoint after each chunk. Nothing syncs with the host inside a chunk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gmmil_jax import checkpoints, costs, envs
+from gmmil_jax.config import TrainConfig, from_dict, to_dict, validate
+from gmmil_jax.networks import ObsStats, make_policy, make_value
+from gmmil_jax.rollout import Transition, evaluate, policy_act_fn, rollout
+from gmmil_jax.trpo import (
+    ValueState,
+    fit_value,
+    gae,
+    init_value_state,
+    trpo_step,
+    value_predict,
+)
+
+Params = Any
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything one run carries between iterations (all arrays; leading seed axis when vmapped)."""
+
+    policy_params: Params
+    value: ValueState
+    cost_state: Any
+    env_state: envs.State
+    obs_stats: ObsStats
+    key: jax.Array
+    iteration: jax.Array
+
+
+def _flatten_tb(x: jax.Array) -> jax.Array:
+    """[T, B, ...] → [T·B, ...]."""
+    return x.reshape((-1,) + x.shape[2:])
+
+
+class Trainer:
+    """Builds the pure per-run functions and their compiled, seed-vmapped versions.
+
+    ``init(keys [S], expert_data) -> TrainState`` and ``chunk(state) -> (state,
+    metrics)`` are jitted; ``metrics`` leaves are ``[S, K]``. ``evaluate(state, keys
+    [S])`` returns true-reward episode returns ``[S, E]``. ``num_traces`` counts how often
+    the chunk was traced (a test checks it stays 1).
+    """
+
+    def __init__(self, config: TrainConfig, cost: costs.CostLearner | None = None):
+        validate(config)
+        self.config = config
+        self.spec = envs.spec(config.env)
+        self.env = envs.make(config.env, num_envs=config.num_envs)
+        self.eval_env = envs.make(config.env, num_envs=config.eval_episodes)
+        self.policy = make_policy(
+            self.spec.obs_dim, self.spec.action_dim, self.spec.discrete, config.policy_hidden
+        )
+        self.value = make_value(self.spec.obs_dim, config.value_hidden)
+        self.cost = cost if cost is not None else costs.make(config.algo)
+        self.chunk_size = chunk_length(config.iterations, config.chunk_size)
+        self.num_traces = 0
+        self.init = jax.jit(jax.vmap(self.init_one, in_axes=(0, None, None)))
+        self.chunk = jax.jit(jax.vmap(self.chunk_one), donate_argnums=0)
+        self.evaluate = jax.jit(jax.vmap(self.evaluate_one))
+
+    # ------------------------------------------------------------------ per-run functions
+
+    def init_one(self, key: jax.Array, expert_data: Any, obs_stats: ObsStats | None) -> TrainState:
+        """Initial state of one run. ``obs_stats=None`` measures them on a first rollout."""
+        k_pol, k_val, k_env, k_roll, k_cost, key = jax.random.split(key, 6)
+        cfg = self.config
+        policy_params = self.policy.init(k_pol)
+        env_state = self.env.reset(k_env)
+        identity = ObsStats.identity(self.spec.obs_dim)
+        # A first batch from the initial policy: observation statistics for true-reward
+        # training and, for GMMIL, the median-heuristic bandwidth against the expert.
+        env_state, first = rollout(
+            self.env, self.policy, policy_params, identity, env_state, k_roll, cfg.rollout_length
+        )
+        stats = ObsStats.from_data(first.obs) if obs_stats is None else obs_stats
+        return TrainState(
+            policy_params=policy_params,
+            value=init_value_state(self.value, k_val, cfg.value),
+            cost_state=self.cost.init(k_cost, expert_data, first),
+            env_state=env_state,
+            obs_stats=stats,
+            key=key,
+            iteration=jnp.int32(0),
+        )
+
+    def iteration_one(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One training iteration of one run."""
+        cfg = self.config
+        key, k_roll, k_trpo, k_val = jax.random.split(state.key, 4)
+        env_state, batch = rollout(
+            self.env,
+            self.policy,
+            state.policy_params,
+            state.obs_stats,
+            state.env_state,
+            k_roll,
+            cfg.rollout_length,
+        )
+        rewards = self.cost.reward(state.cost_state, batch)
+        values = value_predict(self.value, state.value, state.obs_stats, batch.obs)
+        next_values = value_predict(self.value, state.value, state.obs_stats, batch.next_obs)
+        advantages, targets = gae(
+            rewards, values, next_values, batch.terminated, batch.done, cfg.gamma, cfg.gae_lambda
+        )
+        obs, actions = _flatten_tb(batch.obs), _flatten_tb(batch.action)
+        adv = _flatten_tb(advantages)
+        if cfg.normalize_advantages:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        policy_params, tm = trpo_step(
+            self.policy, state.policy_params, state.obs_stats, obs, actions, adv, k_trpo, cfg.trpo
+        )
+        value_state, value_loss = fit_value(
+            self.value, state.value, state.obs_stats, obs, _flatten_tb(targets), k_val, cfg.value
+        )
+        cost_state, cost_metrics = self.cost.update(state.cost_state, batch)
+
+        finished = jnp.sum(batch.done)
+        metrics = dict(
+            train_return=jnp.where(
+                finished > 0, jnp.sum(batch.episode_return) / jnp.maximum(finished, 1), jnp.nan
+            ),
+            train_episodes=finished,
+            true_reward=jnp.mean(batch.reward),
+            learned_reward=jnp.mean(rewards),
+            kl=tm.kl,
+            improvement=tm.improvement,
+            accepted=tm.accepted,
+            step_fraction=tm.step_fraction,
+            entropy=tm.entropy,
+            value_loss=value_loss,
+            **cost_metrics,
+        )
+        new_state = TrainState(
+            policy_params=policy_params,
+            value=value_state,
+            cost_state=cost_state,
+            env_state=env_state,
+            obs_stats=state.obs_stats,
+            key=key,
+            iteration=state.iteration + 1,
+        )
+        return new_state, metrics
+
+    def chunk_one(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """``chunk_size`` iterations under ``lax.scan``; metrics are stacked ``[K]``."""
+        self.num_traces += 1  # runs at trace time only
+        return jax.lax.scan(lambda s, _: self.iteration_one(s), state, None, self.chunk_size)
+
+    def evaluate_one(self, state: TrainState, key: jax.Array) -> jax.Array:
+        """True-reward returns ``[E]`` of the current policy (``config.eval_deterministic``)."""
+        act = policy_act_fn(
+            self.policy, state.policy_params, state.obs_stats, self.config.eval_deterministic
+        )
+        returns, _ = evaluate(self.eval_env, act, key)
+        return returns
+
+
+def chunk_length(iterations: int, chunk_size: int) -> int:
+    """Largest divisor of ``iterations`` not above ``chunk_size`` (one compiled chunk shape)."""
+    k = max(1, min(chunk_size, iterations))
+    while iterations % k:
+        k -= 1
+    return k
+
+
+def seed_keys(config: TrainConfig) -> jax.Array:
+    """``[S, 2]`` PRNG keys of runs ``seed, seed+1, …``."""
+    return jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)])
+
+
+# ============================================================================ host loop
+
+
+class TrainingDivergedError(RuntimeError):
+    """A non-finite value appeared; the last good checkpoint is kept."""
+
+
+class RunFolderError(RuntimeError):
+    """The run folder cannot be created, exists already, or is not a run."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What ``train`` returns (host-side numpy)."""
+
+    run_dir: Path
+    state: TrainState
+    eval_returns: np.ndarray
+    """``[S, E]`` final evaluation returns."""
+    summary: dict[str, Any]
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def environment_info() -> dict[str, Any]:
+    """Device, versions and commit, recorded beside every result."""
+    dev = jax.devices()[0]
+    return dict(
+        device=f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
+        num_devices=jax.device_count(),
+        jax_version=jax.__version__,
+        python=sys.version.split()[0],
+        commit=_git_commit(),
+    )
+
+
+def _to_host(tree: Any) -> Any:
+    return jax.tree.map(np.asarray, tree)
+
+
+def _first_bad_quantity(state_host: Any, metrics_host: dict[str, np.ndarray]) -> str | None:
+    """Name of the first non-finite quantity among params and losses, else None."""
+    checks = {
+        "policy parameters": state_host.policy_params,
+        "value parameters": state_host.value.params,
+    }
+    for name, tree in checks.items():
+        if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(tree)):
+            return name
+    for name in ("value_loss", "kl", "learned_reward", "entropy"):
+        if name in metrics_host and not np.all(np.isfinite(metrics_host[name])):
+            return f"metric '{name}'"
+    return None
+
+
+def new_run_dir(config: TrainConfig) -> Path:
+    """``<run_dir>/<name>``, created; refuses to reuse an existing run's folder."""
+    name = config.name or f"{config.env}-{config.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+    path = Path(config.run_dir) / name
+    if path.exists() and any(path.iterdir()):
+        raise RunFolderError(
+            f"run folder {path} already exists; pass --resume {name} to continue it "
+            "or choose another --name"
+        )
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise RunFolderError(f"cannot write the run folder {path}: {err.strerror}") from None
+    return path
+
+
+def latest_run(run_dir: str | Path) -> Path:
+    """Most recently modified run folder (one that has a config.json) under ``run_dir``."""
+    runs = [p for p in Path(run_dir).glob("*/config.json")]
+    if not runs:
+        raise RunFolderError(f"no run to resume in {run_dir}/ (no */config.json)")
+    return max(runs, key=lambda p: p.stat().st_mtime).parent
+
+
+def load_run_config(path: Path) -> TrainConfig:
+    """The resolved config a run folder was started with."""
+    cfg_file = path / "config.json"
+    if not cfg_file.is_file():
+        raise RunFolderError(f"{path} is not a run folder (no config.json)")
+    try:
+        data = json.loads(cfg_file.read_text())
+        return from_dict(TrainConfig, data["config"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise RunFolderError(f"{cfg_file} is corrupt or of another version: {err}") from None
+
+
+def _append_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("a") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _truncate_metrics(path: Path, iteration: int) -> None:
+    """Drop rows past ``iteration`` (written after the checkpoint a resume starts from)."""
+    if not path.exists():
+        return
+    keep = [
+        line
+        for line in path.read_text().splitlines()
+        if line.strip() and json.loads(line).get("iteration", 0) <= iteration
+    ]
+    path.write_text("".join(line + "\n" for line in keep))
+
+
+def _rows(metrics: dict[str, np.ndarray], first_iteration: int, batch: int) -> list[dict]:
+    """One JSON row per iteration: per-seed lists and their mean."""
+    k = next(iter(metrics.values())).shape[1]
+    rows = []
+    for j in range(k):
+        it = first_iteration + j + 1
+        row: dict[str, Any] = dict(iteration=it, env_steps=it * batch)
+        for name, value in metrics.items():
+            per_seed = [float(v) for v in value[:, j]]
+            row[name] = per_seed
+        rows.append(row)
+    return rows
+
+
+def _fmt(x: float) -> str:
+    return "nan" if not np.isfinite(x) else f"{x:.1f}"
+
+
+def train(
+    config: TrainConfig,
+    *,
+    resume: Path | None = None,
+    cost: costs.CostLearner | None = None,
+    expert_data: Any = None,
+    obs_stats: ObsStats | None = None,
+    log: Callable[[str], None] = print,
+    stop_after_chunks: int | None = None,
+) -> TrainResult:
+    """Train ``config.num_seeds`` runs to ``config.iterations``, resumably.
+
+    Writes ``<run_dir>/<name>/{config.json, metrics.jsonl, summary.json, checkpoints/}``.
+    With ``resume`` (a run folder), restores its newest checkpoint, drops metric rows
+    written after it, and continues; the result equals that of an uninterrupted run.
+    ``stop_after_chunks`` ends early (as if killed) for tests.
+    """
+    if resume is not None:
+        path = Path(resume)
+        config = load_run_config(path)  # a run continues with the config it started with
+    else:
+        path = new_run_dir(config)
+    trainer = Trainer(config, cost)
+    ckpt_dir = path / "checkpoints"
+    metrics_file = path / "metrics.jsonl"
+
+    keys = seed_keys(config)
+    t0 = time.perf_counter()
+    state = trainer.init(keys, expert_data, obs_stats)
+    start_iter = 0
+    if resume is not None:
+        start_iter, state = checkpoints.restore(ckpt_dir, state)
+        _truncate_metrics(metrics_file, start_iter)
+        log(f"resumed {path} at iteration {start_iter}")
+    else:
+        meta = dict(config=to_dict(config), environment=environment_info(), task=dataclasses.asdict(trainer.spec))
+        (path / "config.json").write_text(json.dumps(meta, indent=2))
+        checkpoints.save(ckpt_dir, 0, state, keep=config.keep_checkpoints)
+    if config.algo == "true-reward" and resume is None:
+        log(f"training on the TRUE task reward of {config.env} (no imitation)")
+
+    t_compile = time.perf_counter()
+    compiled_chunk = trainer.chunk.lower(state).compile()
+    compile_s = time.perf_counter() - t_compile
+    init_s = t_compile - t0
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
+
+    batch = config.batch_size
+    total_chunks = config.iterations // trainer.chunk_size
+    done_chunks = start_iter // trainer.chunk_size
+    run_s = 0.0
+    eval_returns = None
+    for c in range(done_chunks, total_chunks):
+        tc = time.perf_counter()
+        state, metrics = compiled_chunk(state)
+        metrics = _to_host(metrics)
+        host_state = _to_host(state)
+        dt = time.perf_counter() - tc
+        run_s += dt
+        it = (c + 1) * trainer.chunk_size
+        bad = _first_bad_quantity(host_state, metrics)
+        if bad is not None:
+            last = checkpoints.latest_step(ckpt_dir)
+            raise TrainingDivergedError(
+                f"non-finite {bad} in iterations {it - trainer.chunk_size + 1}..{it}; "
+                f"stopped, the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
+            )
+        rows = _rows(metrics, it - trainer.chunk_size, batch)
+        last_chunk = c == total_chunks - 1
+        evaluate_now = last_chunk or (config.eval_every and (c + 1) % config.eval_every == 0)
+        if evaluate_now:
+            eval_returns = np.asarray(trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys)))
+            rows[-1]["eval_return"] = [float(x) for x in eval_returns.mean(axis=1)]
+        _append_jsonl(metrics_file, rows)
+        checkpoints.save(ckpt_dir, it, state, keep=config.keep_checkpoints)
+        train_ret = float(np.nanmean(metrics["train_return"][:, -1])) if np.isfinite(metrics["train_return"][:, -1]).any() else float("nan")
+        line = (
+            f"[{config.env} {config.algo}] iter {it}/{config.iterations}  "
+            f"env steps {it * batch * config.num_seeds:,}  "
+            f"{trainer.chunk_size * batch * config.num_seeds / dt:,.0f} steps/s  "
+            f"return {_fmt(train_ret)}"
+        )
+        if evaluate_now:
+            line += f"  eval {_fmt(float(eval_returns.mean()))}"
+        log(line)
+        if stop_after_chunks is not None and c + 1 - done_chunks >= stop_after_chunks:
+            break
+
+    if eval_returns is None:
+        eval_returns = np.asarray(trainer.evaluate(state, eval_keys))
+    summary = dict(
+        run=str(path),
+        iterations=int(np.asarray(state.iteration)[0]),
+        env_steps_per_seed=int(np.asarray(state.iteration)[0]) * batch,
+        eval_return_mean=[float(x) for x in eval_returns.mean(axis=1)],
+        eval_return_std=[float(x) for x in eval_returns.std(axis=1)],
+        init_s=init_s,
+        compile_s=compile_s,
+        run_s=run_s,
+        **environment_info(),
+    )
+    (path / "summary.json").write_text(json.dumps(summary, indent=2))
+    return TrainResult(path, state, eval_returns, summary)
