@@ -62,6 +62,8 @@ class TrainConfig:
     """Task name (see gmmil_jax.envs.names())."""
     algo: Literal["true-reward"] = "true-reward"
     """Reward source: 'true-reward' trains on the task reward (imitation algorithms plug in here)."""
+    shaping: Optional[str] = None
+    """Potential-based shaping of the true reward (e.g. 'mountaincar-energy'); for training experts."""
     seed: int = 0
     """First random seed; runs use seed, seed+1, …"""
     num_seeds: int = 1

@@ -125,3 +125,37 @@ def evaluate(env: BatchedEnv, act: ActFn, key: jax.Array) -> tuple[jax.Array, ja
         step, init, jax.random.split(k_run, env.max_episode_steps)
     )
     return returns, lengths
+
+
+def record_episodes(env: BatchedEnv, act: ActFn, key: jax.Array) -> dict[str, jax.Array]:
+    """The first episode of each of ``E = env.num_envs`` copies, padded to the time limit.
+
+    Returns ``obs [E, T, obs_dim]``, ``actions [E, T, ...]`` (zero after the episode
+    ends), ``lengths [E]`` and ``returns [E]`` with ``T = env.max_episode_steps``.
+    """
+    k_reset, k_run = jax.random.split(key)
+    state = env.reset(k_reset)
+    n = env.num_envs
+
+    def step(carry, key):
+        state, finished = carry
+        action = act(key, state.obs)
+        nxt = env.step(state, action)
+        live = ~finished
+        out = dict(
+            obs=jnp.where(live[:, None], state.obs, 0.0),
+            actions=jnp.where(live.reshape((n,) + (1,) * (action.ndim - 1)), action, 0),
+            live=live,
+            ret=jnp.where(live & (nxt.done > 0), nxt.metrics["episode_return"], 0.0),
+        )
+        return (nxt, finished | (nxt.done > 0)), out
+
+    _, out = jax.lax.scan(
+        step, (state, jnp.zeros(n, bool)), jax.random.split(k_run, env.max_episode_steps)
+    )
+    return dict(
+        obs=jnp.swapaxes(out["obs"], 0, 1),
+        actions=jnp.swapaxes(out["actions"], 0, 1),
+        lengths=jnp.sum(out["live"], axis=0).astype(jnp.int32),
+        returns=jnp.sum(out["ret"], axis=0),
+    )

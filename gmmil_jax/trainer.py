@@ -80,7 +80,7 @@ class Trainer:
             self.spec.obs_dim, self.spec.action_dim, self.spec.discrete, config.policy_hidden
         )
         self.value = make_value(self.spec.obs_dim, config.value_hidden)
-        self.cost = cost if cost is not None else costs.make(config.algo)
+        self.cost = cost if cost is not None else costs.from_config(config)
         self.chunk_size = chunk_length(config.iterations, config.chunk_size)
         self.num_traces = 0
         self.init = jax.jit(jax.vmap(self.init_one, in_axes=(0, None, None)))
@@ -362,7 +362,11 @@ def train(
         path = Path(resume)
         config = load_run_config(path)  # a run continues with the config it started with
     else:
-        path = new_run_dir(config)
+        path = None
+    # Bad options fail here, before anything is written.
+    validate(config)
+    cost = cost if cost is not None else costs.from_config(config)
+    path = path or new_run_dir(config)
     trainer = Trainer(config, cost)
     ckpt_dir = path / "checkpoints"
     metrics_file = path / "metrics.jsonl"
@@ -380,7 +384,8 @@ def train(
         (path / "config.json").write_text(json.dumps(meta, indent=2))
         checkpoints.save(ckpt_dir, 0, state, keep=config.keep_checkpoints)
     if config.algo == "true-reward" and resume is None:
-        log(f"training on the TRUE task reward of {config.env} (no imitation)")
+        shaping = f" + shaping '{config.shaping}'" if config.shaping else ""
+        log(f"training on the TRUE task reward of {config.env}{shaping} (no imitation)")
 
     t_compile = time.perf_counter()
     compiled_chunk = trainer.chunk.lower(state).compile()

@@ -19,7 +19,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-__all__ = ["CostLearner", "true_reward", "make"]
+__all__ = ["CostLearner", "true_reward", "shaped_true_reward", "from_config", "ALGORITHMS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,9 +51,37 @@ def true_reward() -> CostLearner:
     return CostLearner(init, reward, update, name="true-reward", uses_expert_data=False)
 
 
-def make(algo: str, **kwargs: Any) -> CostLearner:
-    """The cost learner called ``algo``."""
-    factories = {"true-reward": true_reward}
-    if algo not in factories:
-        raise ValueError(f"unknown algorithm '{algo}'; known: {', '.join(sorted(factories))}")
-    return factories[algo](**kwargs)
+def shaped_true_reward(potential: Callable[[jax.Array], jax.Array], gamma: float) -> CostLearner:
+    """Task reward plus potential-based shaping (Ng, Harada & Russell 1999).
+
+    r'(s, a, s') = r + γ (1 − terminated) Φ(s') − Φ(s), with Φ(terminal) = 0. The shaping
+    telescopes along an episode, so the optimal policy of the true reward is unchanged;
+    it only makes a sparse reward (MountainCar's) dense enough for TRPO from scratch.
+    ``s'`` is the observation reached before any auto-reset (``batch.next_obs``).
+    """
+    base = true_reward()
+
+    def reward(state, batch):
+        del state
+        nxt = (1.0 - batch.terminated) * potential(batch.next_obs)
+        return batch.reward + gamma * nxt - potential(batch.obs)
+
+    return dataclasses.replace(base, reward=reward, name="true-reward+shaping")
+
+
+ALGORITHMS = ("true-reward",)
+
+
+def from_config(config: Any) -> CostLearner:
+    """The cost learner a ``TrainConfig`` names (``config.algo``, ``config.shaping``)."""
+    if config.algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm '{config.algo}'; known: {', '.join(ALGORITHMS)}")
+    if config.shaping is not None:
+        from gmmil_jax.envs.classic import POTENTIALS
+
+        if config.shaping not in POTENTIALS:
+            raise ValueError(
+                f"unknown shaping '{config.shaping}'; known: {', '.join(sorted(POTENTIALS))}"
+            )
+        return shaped_true_reward(POTENTIALS[config.shaping], config.gamma)
+    return true_reward()

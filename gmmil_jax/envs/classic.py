@@ -322,3 +322,17 @@ CLASSIC_TASKS: dict[str, type[_ClassicEnv]] = {
     "acrobot": Acrobot,
     "mountaincar": MountainCar,
 }
+
+
+def mountaincar_energy(obs: jax.Array) -> jax.Array:
+    """Mechanical energy of MountainCar ``obs [..., 2]``, scaled to O(10): a shaping potential.
+
+    E(p, v) = 0.5 v² + (gravity / 3) (sin 3p + 1); the dynamics' gravity term
+    −gravity·cos 3p is −dE/dp. Multiplied by 1e4 so one pump swing is worth a few units.
+    """
+    p, v = obs[..., 0], obs[..., 1]
+    return 1e4 * (0.5 * v**2 + MountainCar.gravity / 3.0 * (jnp.sin(3.0 * p) + 1.0))
+
+
+POTENTIALS = {"mountaincar-energy": mountaincar_energy}
+"""Shaping potentials Φ(obs) by name, for potential-based reward shaping of experts."""

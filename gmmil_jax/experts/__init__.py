@@ -1,0 +1,160 @@
+"""Shipped experts: trained TRPO policies, their evaluated returns and demonstrations.
+
+Each task folder ``gmmil_jax/experts/<task>/`` holds
+
+- ``policy/``: an orbax checkpoint of ``{"params", "obs_stats"}``,
+- ``expert.json``: network shape, training config, wall time, env steps, the expert's
+  evaluated return (stochastic policy, as GAIL sampled its demonstrations) and the
+  uniformly random policy's return on the same task,
+- ``demos.npz``: demonstrations rolled out stochastically from that policy
+  (``gmmil_jax.data`` format).
+
+``python -m gmmil_jax.experts train --env cartpole`` trains one (several seeds vmapped,
+the best kept); ``python -m gmmil_jax.experts demos --env cartpole`` writes its
+demonstrations; ``python -m gmmil_jax.experts show`` lists what is shipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gmmil_jax import checkpoints, data, envs
+from gmmil_jax.networks import ObsStats, PolicyNetwork, make_policy
+from gmmil_jax.rollout import evaluate, policy_act_fn, random_act_fn, record_episodes
+
+EXPERTS_DIR = Path(__file__).resolve().parent
+
+
+class ExpertError(RuntimeError):
+    """No expert for a task, or its files are broken."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Expert:
+    """A loaded expert policy with its record (``info`` is ``expert.json``)."""
+
+    task: str
+    policy: PolicyNetwork
+    params: Any
+    obs_stats: ObsStats
+    info: dict[str, Any]
+
+    def act_fn(self, deterministic: bool = False):
+        return policy_act_fn(self.policy, self.params, self.obs_stats, deterministic)
+
+
+def expert_dir(task: str, root: Path | None = None) -> Path:
+    return (root or EXPERTS_DIR) / task
+
+
+def save_expert(
+    folder: Path, task: str, hidden: tuple[int, ...], params: Any, obs_stats: ObsStats, info: dict
+) -> None:
+    """Write ``policy/`` and ``expert.json`` into ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    checkpoints.save(folder / "policy", 0, {"params": params, "obs_stats": obs_stats}, keep=1)
+    record = dict(info, task=task, policy_hidden=list(hidden))
+    (folder / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
+
+
+def load_expert(task: str, root: Path | None = None) -> Expert:
+    """The expert of ``task`` (shipped, or under ``root``)."""
+    spec = envs.spec(task)
+    folder = expert_dir(task, root)
+    record_file = folder / "expert.json"
+    if not record_file.is_file():
+        raise ExpertError(
+            f"no expert for '{task}' in {folder}; train one with "
+            f"`python -m gmmil_jax.experts train --env {task}`"
+        )
+    info = json.loads(record_file.read_text())
+    policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, tuple(info["policy_hidden"]))
+    target = {"params": policy.init(jax.random.PRNGKey(0)), "obs_stats": ObsStats.identity(spec.obs_dim)}
+    try:
+        _, restored = checkpoints.restore(folder / "policy", target)
+    except checkpoints.CheckpointError as err:
+        raise ExpertError(f"expert of '{task}' is unreadable: {err}") from None
+    return Expert(task, policy, restored["params"], restored["obs_stats"], info)
+
+
+def load_demos(task: str, num_trajectories: int | None = None, root: Path | None = None) -> data.Demonstrations:
+    """The demonstrations of ``task``'s expert (all, or the first ``num_trajectories``)."""
+    path = expert_dir(task, root) / "demos.npz"
+    if not path.is_file():
+        raise ExpertError(
+            f"no demonstrations for '{task}' at {path}; write them with "
+            f"`python -m gmmil_jax.experts demos --env {task}`"
+        )
+    demos = data.load(path, envs.spec(task))
+    return demos if num_trajectories is None else demos.take(num_trajectories)
+
+
+def evaluate_act(task: str, act, episodes: int, seed: int) -> np.ndarray:
+    """True-reward returns ``[episodes]`` of ``act`` on ``task`` (one compiled rollout)."""
+    env = envs.make(task, num_envs=episodes)
+    returns, _ = jax.jit(lambda k: evaluate(env, act, k))(jax.random.PRNGKey(seed))
+    return np.asarray(returns)
+
+
+def random_policy_return(task: str, episodes: int = 1000, seed: int = 0) -> dict[str, float]:
+    """Mean and std of the uniformly random policy's return (normalisation's 0)."""
+    env = envs.make(task, num_envs=1)
+    returns = evaluate_act(task, random_act_fn(env), episodes, seed)
+    return dict(mean=float(returns.mean()), std=float(returns.std()), episodes=episodes, seed=seed)
+
+
+def generate_demos(expert: Expert, num_trajectories: int, seed: int) -> data.Demonstrations:
+    """Roll the expert out stochastically; one trajectory per environment copy."""
+    env = envs.make(expert.task, num_envs=num_trajectories)
+    out = jax.jit(lambda k: record_episodes(env, expert.act_fn(False), k))(jax.random.PRNGKey(seed))
+    out = jax.tree.map(np.asarray, out)
+    spec = env.spec
+    meta = dict(
+        schema_version=data.SCHEMA_VERSION,
+        task=spec.name,
+        task_version=spec.version,
+        num_trajectories=num_trajectories,
+        seed=seed,
+        sampling="stochastic",
+        expert_return=float(expert.info["eval_return"]["mean"]),
+        demo_return_mean=float(out["returns"].mean()),
+        created=time.strftime("%Y-%m-%d %H:%M:%S"),
+    )
+    actions = out["actions"].astype(np.int32 if spec.discrete else np.float32)
+    return data.Demonstrations(out["obs"], actions, out["lengths"], out["returns"], meta)
+
+
+def normalized_score(task: str, mean_return: float, root: Path | None = None) -> float:
+    """(return − random) / (expert − random), from the expert's record."""
+    info = json.loads((expert_dir(task, root) / "expert.json").read_text())
+    lo, hi = info["random_return"]["mean"], info["eval_return"]["mean"]
+    return (mean_return - lo) / (hi - lo)
+
+
+def shipped() -> list[str]:
+    """Tasks with an expert in the package."""
+    return sorted(p.parent.name for p in EXPERTS_DIR.glob("*/expert.json"))
+
+
+__all__ = [
+    "Expert",
+    "ExpertError",
+    "EXPERTS_DIR",
+    "evaluate_act",
+    "expert_dir",
+    "generate_demos",
+    "load_demos",
+    "load_expert",
+    "normalized_score",
+    "random_policy_return",
+    "save_expert",
+    "shipped",
+]

@@ -1,0 +1,155 @@
+"""``python -m gmmil_jax.experts {train,demos,show}``: make and inspect experts.
+
+train  TRPO on the true reward, several seeds vmapped; the best seed (by evaluated
+       return) is saved with its evaluation, the random policy's return and the config.
+demos  stochastic rollouts of a saved expert, written as a demonstration dataset.
+show   the shipped experts and their returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gmmil_jax import checkpoints, data, envs
+from gmmil_jax.config import preset, to_dict
+from gmmil_jax.experts import (
+    EXPERTS_DIR,
+    ExpertError,
+    evaluate_act,
+    expert_dir,
+    generate_demos,
+    load_expert,
+    random_policy_return,
+    save_expert,
+    shipped,
+)
+from gmmil_jax.networks import make_policy
+from gmmil_jax.rollout import policy_act_fn
+from gmmil_jax.trainer import RunFolderError, TrainingDivergedError, environment_info, train
+
+# Expert training settings per task (the protocol's batch; more iterations where needed).
+EXPERT_SETTINGS = {
+    "cartpole": dict(iterations=100),
+    "acrobot": dict(iterations=300),
+    # MountainCar's −1 per step gives TRPO nothing to climb from a random start; an
+    # energy potential (policy-invariant shaping) makes it dense. See costs.shaped_true_reward.
+    "mountaincar": dict(iterations=300, shaping="mountaincar-energy"),
+}
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    out = Path(args.out) if args.out else expert_dir(args.env)
+    if (out / "expert.json").exists() and not args.force:
+        raise ExpertError(f"{out} already holds an expert; pass --force to replace it")
+    overrides = dict(EXPERT_SETTINGS.get(args.env, {}))
+    if args.iterations:
+        overrides["iterations"] = args.iterations
+    config = preset(
+        args.env,
+        num_seeds=args.num_seeds,
+        seed=args.seed,
+        run_dir=args.run_dir,
+        name=f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}",
+        **overrides,
+    )
+    t0 = time.perf_counter()
+    result = train(config)
+    wall = time.perf_counter() - t0
+    per_seed = result.eval_returns.mean(axis=1)
+    best = int(np.argmax(per_seed))
+    trainer_state = jax.tree.map(lambda x: x[best], result.state)
+    params, stats = trainer_state.policy_params, trainer_state.obs_stats
+    spec = envs.spec(args.env)
+    policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, config.policy_hidden)
+    # A fresh evaluation (new seed) for the record, so selection does not bias it upward.
+    returns = evaluate_act(args.env, policy_act_fn(policy, params, stats, False), 50, seed=10_000)
+    info = dict(
+        eval_return=dict(mean=float(returns.mean()), std=float(returns.std()), episodes=50,
+                         sampling="stochastic"),
+        random_return=random_policy_return(args.env),
+        seed_eval_returns=[float(x) for x in per_seed],
+        chosen_seed=config.seed + best,
+        train_config=to_dict(config),
+        env_steps_per_seed=config.iterations * config.batch_size,
+        wall_time_s=wall,
+        compile_s=result.summary["compile_s"],
+        environment=environment_info(),
+    )
+    save_expert(out, args.env, config.policy_hidden, params, stats, info)
+    print(
+        f"saved expert of {args.env} to {out}: return {returns.mean():.1f} ± {returns.std():.1f} "
+        f"(random {info['random_return']['mean']:.1f}), {wall:.0f} s, "
+        f"{config.iterations * config.batch_size:,} env steps per seed"
+    )
+
+
+def cmd_demos(args: argparse.Namespace) -> None:
+    expert = load_expert(args.env, Path(args.root) if args.root else None)
+    out = Path(args.out) if args.out else expert_dir(args.env) / "demos.npz"
+    if out.exists() and not args.force:
+        raise ExpertError(f"{out} exists; pass --force to replace it")
+    demos = generate_demos(expert, args.num_trajs, args.seed)
+    data.save(out, demos)
+    print(
+        f"wrote {demos.num_trajectories} trajectories of {args.env} to {out}: "
+        f"return {demos.returns.mean():.1f} ± {demos.returns.std():.1f}, "
+        f"{int(demos.lengths.sum())} state-action pairs"
+    )
+
+
+def cmd_show(args: argparse.Namespace) -> None:
+    del args
+    print(f"{'task':<12} {'expert return':>18} {'random return':>16} {'demos':>6}  folder")
+    for task in shipped():
+        e = load_expert(task)
+        r, z = e.info["eval_return"], e.info["random_return"]
+        demos = expert_dir(task) / "demos.npz"
+        n = data.load(demos).num_trajectories if demos.is_file() else 0
+        print(f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} {n:>6}  {expert_dir(task)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m gmmil_jax.experts", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("train", help="train and save an expert on the true reward")
+    p.add_argument("--env", required=True, help="task name")
+    p.add_argument("--num-seeds", type=int, default=3, help="seeds trained side by side; the best is kept")
+    p.add_argument("--seed", type=int, default=0, help="first seed")
+    p.add_argument("--iterations", type=int, default=None, help="override the task's expert iterations")
+    p.add_argument("--run-dir", default="runs", help="where the training run folder goes")
+    p.add_argument("--out", default=None, help=f"expert folder (default {EXPERTS_DIR}/<task>)")
+    p.add_argument("--force", action="store_true", help="replace an existing expert")
+    p.set_defaults(func=cmd_train)
+    p = sub.add_parser("demos", help="write demonstrations of a saved expert")
+    p.add_argument("--env", required=True, help="task name")
+    p.add_argument("--num-trajs", type=int, default=25, help="trajectories to record")
+    p.add_argument("--seed", type=int, default=0, help="rollout seed")
+    p.add_argument("--root", default=None, help="folder holding <task>/expert.json (default: shipped)")
+    p.add_argument("--out", default=None, help="output .npz (default: beside the expert)")
+    p.add_argument("--force", action="store_true", help="replace an existing file")
+    p.set_defaults(func=cmd_demos)
+    p = sub.add_parser("show", help="list the shipped experts")
+    p.set_defaults(func=cmd_show)
+    args = parser.parse_args(argv)
+    try:
+        if getattr(args, "env", None):
+            envs.spec(args.env)
+        if getattr(args, "num_trajs", 1) <= 0:
+            raise ValueError(f"--num-trajs must be positive, got {args.num_trajs}")
+        args.func(args)
+    except (ValueError, ExpertError, RunFolderError, TrainingDivergedError,
+            checkpoints.CheckpointError, data.DatasetError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""Command line: ``python -m gmmil_jax.run --env cartpole``.
+
+Every option comes from the fields of ``gmmil_jax.config.TrainConfig`` (``--help``
+lists them with their docstrings). The task's preset is applied first, then the flags.
+``--resume [NAME]`` continues a run (the newest one under ``--run-dir`` if no name)
+from its last checkpoint, with the config it was started with.
+
+Errors the user can fix (unknown task, bad option value, missing or corrupt
+checkpoint, unwritable run folder, divergence) print one line ``error: …`` and exit 2
+without touching what is already saved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from gmmil_jax import checkpoints, envs
+from gmmil_jax.config import TrainConfig, add_config_arguments, config_from_args, preset
+from gmmil_jax.trainer import RunFolderError, TrainingDivergedError, latest_run, train
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m gmmil_jax.run",
+        description=(
+            "Train a policy with TRPO inside one compiled JAX loop. Until the imitation "
+            "algorithms land, --algo true-reward (the task's own reward) is the only choice."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    add_config_arguments(parser, TrainConfig)
+    parser.add_argument(
+        "--resume",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="NAME",
+        help="continue run NAME (default: the newest run under --run-dir) from its last checkpoint",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        resume = None
+        if args.resume is not None:
+            run_dir = getattr(args, "run_dir", TrainConfig.run_dir)
+            resume = latest_run(run_dir) if args.resume == "" else Path(run_dir) / args.resume
+            if not (resume / "config.json").is_file():
+                raise RunFolderError(f"no run to resume at {resume} (no config.json)")
+            config = TrainConfig()  # replaced by the run's own config
+        else:
+            task = getattr(args, "env", TrainConfig.env)
+            envs.spec(task)  # unknown task: one clear line before anything is built
+            config = config_from_args(TrainConfig, args, preset(task))
+        train(config, resume=resume)
+    except (
+        ValueError,
+        RunFolderError,
+        TrainingDivergedError,
+        checkpoints.CheckpointError,
+    ) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: the last checkpoint is kept; continue with --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""The command line, through ``subprocess``: a smoke run, help, and bad input."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+TINY = ["--num-envs", "4", "--rollout-length", "16", "--eval-episodes", "4",
+        "--value.minibatches", "2", "--value.epochs", "1", "--policy-hidden", "16",
+        "--value-hidden", "16"]
+
+
+def run_cli(*args, cwd=None, module="gmmil_jax.run"):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.setdefault(
+        "JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "gmmil-jax-test-cache")
+    )
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    return subprocess.run(
+        [sys.executable, "-m", module, *args], capture_output=True, text=True, cwd=cwd, env=env,
+        timeout=600,
+    )
+
+
+def error_lines(proc):
+    """stderr lines that are ours (MJX's import chatter aside)."""
+    return [l for l in proc.stderr.splitlines() if l.startswith("error:")]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    proc = run_cli("--env", "cartpole", "--iterations", "4", "--chunk-size", "2", *TINY,
+                   "--run-dir", str(root), "--name", "smoke")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return root, proc
+
+
+def test_smoke_run_writes_the_run_folder(smoke_run):
+    root, proc = smoke_run
+    run = root / "smoke"
+    assert "TRUE task reward" in proc.stdout
+    lines = [l for l in proc.stdout.splitlines() if l.startswith("[cartpole")]
+    assert len(lines) == 2 and "iter 4/4" in lines[-1] and "steps/s" in lines[-1]
+    assert "return" in lines[-1] and "eval" in lines[-1]
+    config = json.loads((run / "config.json").read_text())
+    assert config["config"]["num_envs"] == 4 and config["environment"]["jax_version"]
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit())[-1] == "4"
+    assert json.loads((run / "summary.json").read_text())["iterations"] == 4
+
+
+def test_help_documents_every_option():
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for flag, doc in [("--trpo.max-kl", "Trust-region radius"), ("--num-seeds", "vmapped"),
+                      ("--resume", "last checkpoint"), ("--value.lr", "Adam")]:
+        assert flag in proc.stdout and doc in proc.stdout, flag
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "cartpol"], "unknown task 'cartpol'"),
+        (["--env", "cartpole", "--num-envs", "0"], "--num-envs must be positive"),
+        (["--env", "cartpole", "--gamma", "1.5"], "--gamma must be in"),
+        (["--env", "cartpole", "--trpo.max-kl", "-1"], "--trpo.max-kl must be positive"),
+        (["--env", "cartpole", "--shaping", "nope"], "unknown shaping 'nope'"),
+    ],
+)
+def test_bad_input_is_one_clear_line(args, message, tmp_path):
+    proc = run_cli(*args, "--run-dir", str(tmp_path))
+    assert proc.returncode == 2
+    errors = error_lines(proc)
+    assert len(errors) == 1 and message in errors[0], proc.stderr[-1000:]
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_resume_without_a_run(tmp_path):
+    proc = run_cli("--resume", "--run-dir", str(tmp_path))
+    assert proc.returncode == 2 and "no run to resume" in error_lines(proc)[0]
+
+
+def _snapshot(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_existing_run_name_is_not_overwritten(smoke_run, tmp_path):
+    root, _ = smoke_run
+    shutil.copytree(root / "smoke", tmp_path / "smoke")
+    before = _snapshot(tmp_path / "smoke")
+    proc = run_cli("--env", "cartpole", *TINY, "--run-dir", str(tmp_path), "--name", "smoke")
+    assert proc.returncode == 2 and "already exists" in error_lines(proc)[0]
+    assert _snapshot(tmp_path / "smoke") == before
+
+
+def test_corrupt_checkpoint_is_reported_and_nothing_overwritten(smoke_run, tmp_path):
+    root, _ = smoke_run
+    shutil.copytree(root / "smoke", tmp_path / "smoke")
+    step = tmp_path / "smoke" / "checkpoints" / "4"
+    for f in step.rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"garbage")
+    before = _snapshot(tmp_path / "smoke")
+    proc = run_cli("--resume", "smoke", "--run-dir", str(tmp_path))
+    assert proc.returncode == 2
+    assert "cannot be read" in error_lines(proc)[0], proc.stderr[-1500:]
+    assert _snapshot(tmp_path / "smoke") == before
+
+
+def test_missing_checkpoint_folder(smoke_run, tmp_path):
+    root, _ = smoke_run
+    shutil.copytree(root / "smoke", tmp_path / "smoke")
+    shutil.rmtree(tmp_path / "smoke" / "checkpoints")
+    proc = run_cli("--resume", "smoke", "--run-dir", str(tmp_path))
+    assert proc.returncode == 2 and "no checkpoint found" in error_lines(proc)[0]
