@@ -55,13 +55,65 @@ class ValueConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class GMMILConfig:
+    """GMMIL's kernel cost (Kim & Park): witness / MMD with median-heuristic bandwidths."""
+
+    bandwidth_update_every: int = 0
+    """Re-estimate σ₁ (expert vs current policy) every this many iterations (0: never)."""
+    median_samples: int = 2048
+    """Rows subsampled from each set for the median heuristic."""
+    block_size: int = 2048
+    """Rows per block in the blockwise kernel evaluation (memory ∝ block_size²)."""
+    precision: Literal["highest", "high", "default"] = "highest"
+    """Matmul precision of the distance computation (lower is faster on GPUs, less exact)."""
+    shard: bool = False
+    """Split the witness over all local devices (jax.shard_map)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GAILConfig:
+    """GAIL's discriminator (Ho & Ermon 2016)."""
+
+    lr: float = 0.01
+    """Adam learning rate of the discriminator (Fig. 2 sweeps it)."""
+    hidden: tuple[int, ...] = (100, 100)
+    """Hidden widths of the discriminator MLP (tanh)."""
+    steps: int = 1
+    """Adam steps per iteration."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BCConfig:
+    """Behavioural cloning: maximum likelihood on the expert pairs."""
+
+    lr: float = 1e-3
+    """Adam learning rate."""
+    batch_size: int = 128
+    """Minibatch size."""
+    steps: int = 5000
+    """Adam steps."""
+    eval_every: int = 100
+    """Validation-loss check interval (steps); the best parameters are kept."""
+    train_fraction: float = 0.7
+    """Fraction of the expert pairs used for training (the rest validates)."""
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run (or several seeds of it, vmapped)."""
 
     env: str = "cartpole"
     """Task name (see gmmil_jax.envs.names())."""
-    algo: Literal["true-reward"] = "true-reward"
-    """Reward source: 'true-reward' trains on the task reward (imitation algorithms plug in here)."""
+    algo: Literal["gmmil", "gmmil-is", "gail", "fem", "gtal", "bc", "true-reward"] = "gmmil"
+    """Algorithm: an imitation cost learner, bc, or 'true-reward' (trains on the task reward: experts)."""
+    num_trajs: int = 10
+    """Expert trajectories given to the learner (the first N of the dataset)."""
+    subsample: Optional[int] = None
+    """Keep every k-th expert pair from a random offset (default: the task's protocol value)."""
+    demos: Optional[str] = None
+    """Demonstration file (.npz); default: the shipped expert's."""
+    updates_per_batch: int = 1
+    """TRPO updates per batch of trajectories (importance-weighted after the first; 5 for gmmil-is)."""
     shaping: Optional[str] = None
     """Potential-based shaping of the true reward (e.g. 'mountaincar-energy'); for training experts."""
     seed: int = 0
@@ -90,6 +142,12 @@ class TrainConfig:
     """Policy step settings."""
     value: ValueConfig = ValueConfig()
     """Value fit settings."""
+    gmmil: GMMILConfig = GMMILConfig()
+    """GMMIL cost settings."""
+    gail: GAILConfig = GAILConfig()
+    """GAIL discriminator settings."""
+    bc: BCConfig = BCConfig()
+    """Behavioural cloning settings."""
     eval_episodes: int = 50
     """Episodes of the true reward per evaluation."""
     eval_every: int = 1
@@ -112,16 +170,27 @@ class TrainConfig:
 # ----------------------------------------------------------------------------- presets
 
 _PRESETS: dict[str, dict[str, Any]] = {
-    # 5,000 pairs per iteration, 300 iterations (hyperparameters.md, classic control).
-    "cartpole": dict(num_envs=50, rollout_length=100, iterations=300),
-    "acrobot": dict(num_envs=50, rollout_length=100, iterations=300),
-    "mountaincar": dict(num_envs=50, rollout_length=100, iterations=300),
+    # 5,000 pairs per iteration, 300 iterations, every 10th / 5th expert pair
+    # (hyperparameters.md, classic control).
+    "cartpole": dict(num_envs=50, rollout_length=100, iterations=300, subsample=10),
+    "acrobot": dict(num_envs=50, rollout_length=100, iterations=300, subsample=5),
+    "mountaincar": dict(num_envs=50, rollout_length=100, iterations=300, subsample=5),
+}
+
+_ALGO_PRESETS: dict[str, dict[str, Any]] = {
+    # Fig. 4: five importance-weighted TRPO updates per batch.
+    "gmmil-is": dict(updates_per_batch=5),
 }
 
 
-def preset(task: str, **overrides: Any) -> TrainConfig:
-    """Protocol defaults for ``task``, then ``overrides`` (nested configs may be dicts)."""
+def preset(task: str, algo: str | None = None, **overrides: Any) -> TrainConfig:
+    """Protocol defaults for ``task`` (and ``algo``), then ``overrides``.
+
+    Nested configs may be given as dicts: ``preset("cartpole", trpo={"max_kl": 0.02})``.
+    """
     base = dataclasses.replace(TrainConfig(), env=task, **_PRESETS.get(task, {}))
+    algo = algo or overrides.pop("algo", None) or base.algo
+    base = replace(base, algo=algo, **_ALGO_PRESETS.get(algo, {}))
     return replace(base, **overrides)
 
 
@@ -256,5 +325,19 @@ def validate(config: TrainConfig) -> None:
         )
     if config.eval_every < 0:
         raise ValueError(f"--eval-every must be ≥ 0, got {config.eval_every}")
-    if any(w <= 0 for w in config.policy_hidden + config.value_hidden):
+    for name, value in [("num_trajs", config.num_trajs), ("updates_per_batch", config.updates_per_batch),
+                        ("gail.steps", config.gail.steps), ("bc.steps", config.bc.steps),
+                        ("bc.batch_size", config.bc.batch_size), ("gmmil.block_size", config.gmmil.block_size),
+                        ("gmmil.median_samples", config.gmmil.median_samples)]:
+        if value <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if config.subsample is not None and config.subsample <= 0:
+        raise ValueError(f"--subsample must be positive, got {config.subsample}")
+    if config.gail.lr <= 0 or config.bc.lr <= 0 or config.value.lr <= 0:
+        raise ValueError("learning rates must be positive")
+    if not 0.0 < config.bc.train_fraction < 1.0:
+        raise ValueError(f"--bc.train-fraction must be in (0, 1), got {config.bc.train_fraction}")
+    if config.algo == "true-reward" and config.updates_per_batch != 1:
+        raise ValueError("--updates-per-batch > 1 needs an imitation cost (it reuses a batch)")
+    if any(w <= 0 for w in config.policy_hidden + config.value_hidden + config.gail.hidden):
         raise ValueError("hidden layer widths must be positive")

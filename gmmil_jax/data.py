@@ -19,6 +19,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import flax.struct
 import numpy as np
 
 SCHEMA_VERSION = 1
@@ -166,3 +167,54 @@ def load(path: str | Path, task_spec: Any = None) -> Demonstrations:
     )
     validate(d, task_spec)
     return d
+
+
+# ----------------------------------------------------------------------------- learner input
+
+
+@flax.struct.dataclass
+class ExpertData:
+    """The expert state-action pairs a learner receives, padded to a fixed size.
+
+    ``obs [M, obs_dim]``, ``actions [M]`` (int32) or ``[M, act_dim]``, ``weights [M]``
+    (1 for a real pair, 0 for padding). Stacked with a leading seed axis ``[S, M, …]``
+    when several runs are vmapped, each run with its own subsampling offsets.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def num_pairs(self) -> np.ndarray:
+        return self.weights.sum(axis=-1)
+
+
+def subsample_pairs(d: Demonstrations, every: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Every ``every``-th pair of each trajectory, from a random offset in [0, every)."""
+    if every < 1:
+        raise DatasetError(f"subsampling step must be ≥ 1, got {every}")
+    obs, acts = [], []
+    for i in range(d.num_trajectories):
+        n = int(d.lengths[i])
+        start = int(rng.integers(0, min(every, n)))
+        obs.append(d.obs[i, start:n:every])
+        acts.append(d.actions[i, start:n:every])
+    return np.concatenate(obs), np.concatenate(acts)
+
+
+def expert_data(d: Demonstrations, every: int, seeds: list[int]) -> ExpertData:
+    """``ExpertData`` stacked over ``seeds`` (one random subsampling offset draw per seed)."""
+    per_seed = [subsample_pairs(d, every, np.random.default_rng(s)) for s in seeds]
+    m = max(o.shape[0] for o, _ in per_seed)
+
+    def pad(a):
+        return np.concatenate([a, np.zeros((m - a.shape[0],) + a.shape[1:], a.dtype)])
+
+    return ExpertData(
+        obs=np.stack([pad(o) for o, _ in per_seed]).astype(np.float32),
+        actions=np.stack([pad(a) for _, a in per_seed]),
+        weights=np.stack(
+            [np.concatenate([np.ones(o.shape[0]), np.zeros(m - o.shape[0])]) for o, _ in per_seed]
+        ).astype(np.float32),
+    )

@@ -16,7 +16,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from gmmil_jax import checkpoints, envs
+from gmmil_jax import checkpoints, data, envs
+from gmmil_jax.bc import train_bc
+from gmmil_jax.experts import ExpertError
 from gmmil_jax.config import TrainConfig, add_config_arguments, config_from_args, preset
 from gmmil_jax.trainer import RunFolderError, TrainingDivergedError, latest_run, train
 
@@ -25,8 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m gmmil_jax.run",
         description=(
-            "Train a policy with TRPO inside one compiled JAX loop. Until the imitation "
-            "algorithms land, --algo true-reward (the task's own reward) is the only choice."
+            "Imitation learning inside one compiled JAX loop: GMMIL (default), GMMIL with "
+            "importance-weighted updates, GAIL, FEM, GTAL (all with TRPO) or behavioural "
+            "cloning, from the shipped expert demonstrations; --algo true-reward trains on "
+            "the task's own reward."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -56,13 +60,19 @@ def main(argv: list[str] | None = None) -> int:
         else:
             task = getattr(args, "env", TrainConfig.env)
             envs.spec(task)  # unknown task: one clear line before anything is built
-            config = config_from_args(TrainConfig, args, preset(task))
-        train(config, resume=resume)
+            algo = getattr(args, "algo", TrainConfig.algo)
+            config = config_from_args(TrainConfig, args, preset(task, algo=algo))
+        if config.algo == "bc" and resume is None:
+            train_bc(config)
+        else:
+            train(config, resume=resume)
     except (
         ValueError,
         RunFolderError,
         TrainingDivergedError,
         checkpoints.CheckpointError,
+        data.DatasetError,
+        ExpertError,
     ) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -27,8 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gmmil_jax import checkpoints, costs, envs
+from gmmil_jax import checkpoints, costs, envs, experts
 from gmmil_jax.config import TrainConfig, from_dict, to_dict, validate
+from gmmil_jax.costs.features import weighted_stats
+from gmmil_jax.data import ExpertData
 from gmmil_jax.networks import ObsStats, make_policy, make_value
 from gmmil_jax.rollout import Transition, evaluate, policy_act_fn, rollout
 from gmmil_jax.trpo import (
@@ -64,13 +66,13 @@ def _flatten_tb(x: jax.Array) -> jax.Array:
 class Trainer:
     """Builds the pure per-run functions and their compiled, seed-vmapped versions.
 
-    ``init(keys [S], expert_data) -> TrainState`` and ``chunk(state) -> (state,
+    ``init(keys [S], expert [S, …] or None) -> TrainState`` and ``chunk(state) -> (state,
     metrics)`` are jitted; ``metrics`` leaves are ``[S, K]``. ``evaluate(state, keys
     [S])`` returns true-reward episode returns ``[S, E]``. ``num_traces`` counts how often
     the chunk was traced (a test checks it stays 1).
     """
 
-    def __init__(self, config: TrainConfig, cost: costs.CostLearner | None = None):
+    def __init__(self, config: TrainConfig, cost: costs.CostLearner | None = None, mesh=None):
         validate(config)
         self.config = config
         self.spec = envs.spec(config.env)
@@ -80,42 +82,107 @@ class Trainer:
             self.spec.obs_dim, self.spec.action_dim, self.spec.discrete, config.policy_hidden
         )
         self.value = make_value(self.spec.obs_dim, config.value_hidden)
-        self.cost = cost if cost is not None else costs.from_config(config)
+        self.cost = cost if cost is not None else costs.from_config(config, mesh)
         self.chunk_size = chunk_length(config.iterations, config.chunk_size)
         self.num_traces = 0
-        self.init = jax.jit(jax.vmap(self.init_one, in_axes=(0, None, None)))
+        self.init = jax.jit(jax.vmap(self.init_one))
         self.chunk = jax.jit(jax.vmap(self.chunk_one), donate_argnums=0)
         self.evaluate = jax.jit(jax.vmap(self.evaluate_one))
 
     # ------------------------------------------------------------------ per-run functions
 
-    def init_one(self, key: jax.Array, expert_data: Any, obs_stats: ObsStats | None) -> TrainState:
-        """Initial state of one run. ``obs_stats=None`` measures them on a first rollout."""
+    def init_one(self, key: jax.Array, expert: ExpertData | None = None) -> TrainState:
+        """Initial state of one run.
+
+        With ``expert`` (imitation), observations are standardised with the expert's
+        statistics; without (true reward), with those of a first rollout of the initial
+        policy. That first batch also goes to ``cost.init`` (GMMIL's σ₁ is measured on it).
+        """
         k_pol, k_val, k_env, k_roll, k_cost, key = jax.random.split(key, 6)
         cfg = self.config
         policy_params = self.policy.init(k_pol)
         env_state = self.env.reset(k_env)
-        identity = ObsStats.identity(self.spec.obs_dim)
-        # A first batch from the initial policy: observation statistics for true-reward
-        # training and, for GMMIL, the median-heuristic bandwidth against the expert.
+        if expert is not None:
+            stats = weighted_stats(expert.obs, expert.weights)
+        else:
+            identity = ObsStats.identity(self.spec.obs_dim)
+            _, probe = rollout(
+                self.env, self.policy, policy_params, identity, env_state, k_roll, cfg.rollout_length
+            )
+            stats = ObsStats.from_data(probe.obs)
         env_state, first = rollout(
-            self.env, self.policy, policy_params, identity, env_state, k_roll, cfg.rollout_length
+            self.env, self.policy, policy_params, stats, env_state, k_roll, cfg.rollout_length
         )
-        stats = ObsStats.from_data(first.obs) if obs_stats is None else obs_stats
         return TrainState(
             policy_params=policy_params,
             value=init_value_state(self.value, k_val, cfg.value),
-            cost_state=self.cost.init(k_cost, expert_data, first),
+            cost_state=self.cost.init(k_cost, expert, first),
             env_state=env_state,
             obs_stats=stats,
             key=key,
             iteration=jnp.int32(0),
         )
 
-    def iteration_one(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """One training iteration of one run."""
+    def policy_update(
+        self, state: TrainState, batch: Transition, key: jax.Array
+    ) -> tuple[TrainState, dict[str, jax.Array]]:
+        """``updates_per_batch`` TRPO steps (and value fits) on one batch.
+
+        Update k uses the importance weights w = π_θk(a|s) / π_0(a|s) of the current
+        policy against the one that sampled the batch (w ≈ 1 at k = 0), both in the
+        cost (GMMIL's c*) and in the TRPO surrogate.
+        """
         cfg = self.config
-        key, k_roll, k_trpo, k_val = jax.random.split(state.key, 4)
+        obs, actions = _flatten_tb(batch.obs), _flatten_tb(batch.action)
+        logp_behaviour = _flatten_tb(batch.log_prob)
+
+        def one(carry, key):
+            params, vstate = carry
+            k_trpo, k_val = jax.random.split(key)
+            logp = self.policy.dist.log_prob(self.policy.apply(params, state.obs_stats, obs), actions)
+            weights = jnp.exp(logp - logp_behaviour).reshape(batch.reward.shape)
+            rewards, cost_metrics = self.cost.reward(state.cost_state, batch, weights)
+            values = value_predict(self.value, vstate, state.obs_stats, batch.obs)
+            next_values = value_predict(self.value, vstate, state.obs_stats, batch.next_obs)
+            advantages, targets = gae(
+                rewards, values, next_values, batch.terminated, batch.done, cfg.gamma, cfg.gae_lambda
+            )
+            adv = _flatten_tb(advantages)
+            if cfg.normalize_advantages:
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            params, tm = trpo_step(
+                self.policy, params, state.obs_stats, obs, actions, adv, k_trpo, cfg.trpo,
+                log_prob_behaviour=logp_behaviour,
+            )
+            vstate, value_loss = fit_value(
+                self.value, vstate, state.obs_stats, obs, _flatten_tb(targets), k_val, cfg.value
+            )
+            metrics = dict(
+                learned_reward=jnp.mean(rewards),
+                kl=tm.kl,
+                improvement=tm.improvement,
+                accepted=tm.accepted,
+                step_fraction=tm.step_fraction,
+                entropy=tm.entropy,
+                value_loss=value_loss,
+                is_weight_max=jnp.max(weights),
+                is_weight_min=jnp.min(weights),
+                **cost_metrics,
+            )
+            return (params, vstate), metrics
+
+        keys = jax.random.split(key, cfg.updates_per_batch)
+        (params, vstate), per_update = jax.lax.scan(one, (state.policy_params, state.value), keys)
+        # Log the first update's cost metrics (the batch as sampled) and the last step's.
+        metrics = {k: (v[0] if k in ("mmd2", "is_weight_max", "is_weight_min") else v[-1])
+                   for k, v in per_update.items()}
+        metrics["accepted"] = jnp.mean(per_update["accepted"])
+        return state.replace(policy_params=params, value=vstate), metrics
+
+    def iteration_one(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One training iteration of one run: rollout → cost → GAE → TRPO → value → cost update."""
+        cfg = self.config
+        key, k_roll, k_upd = jax.random.split(state.key, 3)
         env_state, batch = rollout(
             self.env,
             self.policy,
@@ -125,48 +192,19 @@ class Trainer:
             k_roll,
             cfg.rollout_length,
         )
-        rewards = self.cost.reward(state.cost_state, batch)
-        values = value_predict(self.value, state.value, state.obs_stats, batch.obs)
-        next_values = value_predict(self.value, state.value, state.obs_stats, batch.next_obs)
-        advantages, targets = gae(
-            rewards, values, next_values, batch.terminated, batch.done, cfg.gamma, cfg.gae_lambda
-        )
-        obs, actions = _flatten_tb(batch.obs), _flatten_tb(batch.action)
-        adv = _flatten_tb(advantages)
-        if cfg.normalize_advantages:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        policy_params, tm = trpo_step(
-            self.policy, state.policy_params, state.obs_stats, obs, actions, adv, k_trpo, cfg.trpo
-        )
-        value_state, value_loss = fit_value(
-            self.value, state.value, state.obs_stats, obs, _flatten_tb(targets), k_val, cfg.value
-        )
+        state, metrics = self.policy_update(state, batch, k_upd)
         cost_state, cost_metrics = self.cost.update(state.cost_state, batch)
-
         finished = jnp.sum(batch.done)
-        metrics = dict(
+        metrics.update(
             train_return=jnp.where(
                 finished > 0, jnp.sum(batch.episode_return) / jnp.maximum(finished, 1), jnp.nan
             ),
             train_episodes=finished,
             true_reward=jnp.mean(batch.reward),
-            learned_reward=jnp.mean(rewards),
-            kl=tm.kl,
-            improvement=tm.improvement,
-            accepted=tm.accepted,
-            step_fraction=tm.step_fraction,
-            entropy=tm.entropy,
-            value_loss=value_loss,
             **cost_metrics,
         )
-        new_state = TrainState(
-            policy_params=policy_params,
-            value=value_state,
-            cost_state=cost_state,
-            env_state=env_state,
-            obs_stats=state.obs_stats,
-            key=key,
-            iteration=state.iteration + 1,
+        new_state = state.replace(
+            cost_state=cost_state, env_state=env_state, key=key, iteration=state.iteration + 1
         )
         return new_state, metrics
 
@@ -346,8 +384,7 @@ def train(
     *,
     resume: Path | None = None,
     cost: costs.CostLearner | None = None,
-    expert_data: Any = None,
-    obs_stats: ObsStats | None = None,
+    expert: ExpertData | None = None,
     log: Callable[[str], None] = print,
     stop_after_chunks: int | None = None,
 ) -> TrainResult:
@@ -366,6 +403,8 @@ def train(
     # Bad options fail here, before anything is written.
     validate(config)
     cost = cost if cost is not None else costs.from_config(config)
+    if expert is None and config.algo != "true-reward":
+        expert = experts.expert_data_for(config)  # dataset errors surface before any write
     path = path or new_run_dir(config)
     trainer = Trainer(config, cost)
     ckpt_dir = path / "checkpoints"
@@ -373,7 +412,7 @@ def train(
 
     keys = seed_keys(config)
     t0 = time.perf_counter()
-    state = trainer.init(keys, expert_data, obs_stats)
+    state = trainer.init(keys, expert)
     start_iter = 0
     if resume is not None:
         start_iter, state = checkpoints.restore(ckpt_dir, state)
@@ -428,8 +467,13 @@ def train(
             f"{trainer.chunk_size * batch * config.num_seeds / dt:,.0f} steps/s  "
             f"return {_fmt(train_ret)}"
         )
+        if "mmd2" in metrics:
+            line += f"  MMD² {float(np.mean(metrics['mmd2'][:, -1])):.4f}"
         if evaluate_now:
-            line += f"  eval {_fmt(float(eval_returns.mean()))}"
+            line += f"  true return {_fmt(float(eval_returns.mean()))}"
+            if experts.has_record(config.env):
+                score = experts.normalized_score(config.env, float(eval_returns.mean()))
+                line += f"  score {score:.2f}"
         log(line)
         if stop_after_chunks is not None and c + 1 - done_chunks >= stop_after_chunks:
             break
@@ -442,6 +486,10 @@ def train(
         env_steps_per_seed=int(np.asarray(state.iteration)[0]) * batch,
         eval_return_mean=[float(x) for x in eval_returns.mean(axis=1)],
         eval_return_std=[float(x) for x in eval_returns.std(axis=1)],
+        normalized_score=(
+            [experts.normalized_score(config.env, float(x)) for x in eval_returns.mean(axis=1)]
+            if experts.has_record(config.env) else None
+        ),
         init_s=init_s,
         compile_s=compile_s,
         run_s=run_s,

@@ -64,7 +64,9 @@ def test_categorical_log_prob_entropy_kl_match_numpy(rng):
     got_logprob = dist.log_prob(jnp.asarray(logits_p), jnp.asarray(actions, jnp.int32))
     assert got_logprob.shape == (7,)
     np.testing.assert_allclose(got_logprob, want_logprob, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(dist.entropy(jnp.asarray(logits_p)), want_entropy, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        dist.entropy(jnp.asarray(logits_p)), want_entropy, rtol=1e-5, atol=1e-5
+    )
     np.testing.assert_allclose(
         dist.kl(jnp.asarray(logits_p), jnp.asarray(logits_q)), want_kl, rtol=1e-5, atol=1e-5
     )
@@ -142,13 +144,21 @@ def test_diag_gaussian_entropy_broadcasts_over_batch():
     log_std = jnp.array([0.1, -0.2, 0.3])
     ent = dist.entropy((jnp.zeros((4, 3)), log_std))
     assert ent.shape == (4,)
-    np.testing.assert_allclose(ent, np.sum(np.asarray(log_std) + 0.5 * np.log(2 * np.pi * np.e)), rtol=1e-6)
+    np.testing.assert_allclose(
+        ent, np.sum(np.asarray(log_std) + 0.5 * np.log(2 * np.pi * np.e)), rtol=1e-6
+    )
 
 
 def test_diag_gaussian_kl_self_is_zero_and_kl_nonnegative(rng):
     dist = DiagGaussian(4)
-    p = (jnp.asarray(rng.normal(size=(50, 4)), jnp.float32), jnp.asarray(rng.uniform(-1, 1, (50, 4)), jnp.float32))
-    q = (jnp.asarray(rng.normal(size=(50, 4)), jnp.float32), jnp.asarray(rng.uniform(-1, 1, (50, 4)), jnp.float32))
+    p = (
+        jnp.asarray(rng.normal(size=(50, 4)), jnp.float32),
+        jnp.asarray(rng.uniform(-1, 1, (50, 4)), jnp.float32),
+    )
+    q = (
+        jnp.asarray(rng.normal(size=(50, 4)), jnp.float32),
+        jnp.asarray(rng.uniform(-1, 1, (50, 4)), jnp.float32),
+    )
     np.testing.assert_allclose(dist.kl(p, p), 0.0, atol=1e-6)
     kl = np.asarray(dist.kl(p, q))
     assert np.all(kl >= -1e-6) and np.all(kl > 1e-4)
@@ -224,7 +234,9 @@ def test_continuous_policy_shapes_and_state_independent_log_std(rng):
 
 def test_gaussian_head_init_log_std():
     head = GaussianHead(hidden=(4,), action_dim=3, init_log_std=-0.5)
-    _, log_std = jax.jit(lambda k, x: head.apply(head.init(k, x), x))(jax.random.key(0), jnp.ones((5, 2)))
+    _, log_std = jax.jit(lambda k, x: head.apply(head.init(k, x), x))(
+        jax.random.key(0), jnp.ones((5, 2))
+    )
     np.testing.assert_allclose(log_std, -0.5)
 
 

@@ -46,7 +46,7 @@ def test_smoke_run_writes_the_run_folder(smoke_run):
     assert "TRUE task reward" in proc.stdout
     lines = [l for l in proc.stdout.splitlines() if l.startswith("[cartpole")]
     assert len(lines) == 2 and "iter 4/4" in lines[-1] and "steps/s" in lines[-1]
-    assert "return" in lines[-1] and "eval" in lines[-1]
+    assert "return" in lines[-1] and "true return" in lines[-1]
     config = json.loads((run / "config.json").read_text())
     assert config["config"]["num_envs"] == 4 and config["environment"]["jax_version"]
     rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines()]

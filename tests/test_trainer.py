@@ -21,13 +21,13 @@ TINY = dict(num_envs=4, rollout_length=16, chunk_size=2, iterations=4, eval_epis
 
 
 def tiny(task="cartpole", **kw):
-    return preset(task, **{**TINY, **kw})
+    return preset(task, algo="true-reward", **{**TINY, **kw})
 
 
 def test_chunk_compiles_once_across_chunks():
     config = tiny(num_seeds=2)
     trainer = Trainer(config)
-    state = trainer.init(seed_keys(config), None, None)
+    state = trainer.init(seed_keys(config))
     for _ in range(3):
         state, metrics = trainer.chunk(state)
     jax.block_until_ready(metrics)
@@ -41,7 +41,7 @@ def test_same_seed_same_metrics_and_seeds_differ():
     out = []
     for _ in range(2):
         trainer = Trainer(config)
-        state = trainer.init(seed_keys(config), None, None)
+        state = trainer.init(seed_keys(config))
         state, metrics = trainer.chunk(state)
         out.append(jax.tree.map(np.asarray, metrics))
     for name in out[0]:
@@ -83,10 +83,9 @@ def preset_replace(config, **kw):
 def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
     base = costs.true_reward()
 
-    def poisoned(state, batch):
+    def poisoned(state, batch, weights=None):
         # NaN rewards from the second iteration on: the value loss goes non-finite
-        it = state
-        return batch.reward * jax.numpy.where(it >= 1, jax.numpy.nan, 1.0)
+        return batch.reward * jax.numpy.where(state >= 1, jax.numpy.nan, 1.0), {}
 
     def update(state, batch):
         return state + 1, {}
@@ -101,7 +100,8 @@ def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
 @pytest.mark.slow
 def test_trpo_solves_cartpole_on_three_seeds(tmp_path):
     """TRPO on the true reward reaches the 200-step cap on each of 3 seeds (CPU)."""
-    config = preset("cartpole", num_seeds=3, iterations=30, chunk_size=10, run_dir=str(tmp_path))
+    config = preset("cartpole", algo="true-reward", num_seeds=3, iterations=30, chunk_size=10,
+                    run_dir=str(tmp_path))
     result = train(config, log=lambda s: None)
     per_seed = result.eval_returns.mean(axis=1)
     assert per_seed.min() >= 195.0, per_seed

@@ -1,6 +1,6 @@
 """TRPO pieces (gmmil_jax.trpo) against independent references.
 
-* ``gae``: a plain Python double loop over B and T, and two cases worked by hand.
+* ``gae``: a plain Python double loop over B and T, and three cases worked by hand.
 * ``conjugate_gradient``: ``jnp.linalg.solve`` on a well-conditioned SPD system, the
   closed form of one CG step, and the monotone decrease of the A-norm of the error.
 * ``fisher_vector_product``: ``jax.hessian`` of the mean KL, and the exact Fisher matrix
@@ -15,6 +15,7 @@ Everything runs in float32 (the package's dtype); tolerances are stated where us
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -24,7 +25,7 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from gmmil_jax.config import TRPOConfig, ValueConfig
-from gmmil_jax.networks import ObsStats, make_policy, make_value
+from gmmil_jax.networks import Categorical, ObsStats, make_policy, make_value
 from gmmil_jax.trpo import (
     ValueState,
     _rescale_output_layer,
@@ -161,7 +162,9 @@ def test_conjugate_gradient_one_step_closed_form():
     # From x0 = 0 the first CG iterate is the exact line minimiser along b: (bᵀb / bᵀAb) b.
     a = _spd(6, 2)
     b = np.random.default_rng(3).normal(size=6)
-    x1 = conjugate_gradient(lambda v: jnp.asarray(a, jnp.float32) @ v, jnp.asarray(b, jnp.float32), 1)
+    x1 = conjugate_gradient(
+        lambda v: jnp.asarray(a, jnp.float32) @ v, jnp.asarray(b, jnp.float32), 1
+    )
     np.testing.assert_allclose(x1, (b @ b) / (b @ a @ b) * b, rtol=1e-5, atol=1e-6)
 
 
@@ -299,12 +302,20 @@ def test_line_search_respects_kl_limit():
     assert float(kl) <= 0.1
 
 
-def test_line_search_skips_nonfinite_candidates():
-    # The full step gives NaN; the half step is fine.
+@pytest.mark.parametrize("bad", [np.nan, np.inf], ids=["nan", "inf"])
+def test_line_search_skips_nonfinite_candidates(bad):
+    # The full step gives NaN / +inf (an "infinite gain"); the half step is fine.
     def obj(x):
-        return jnp.where(x[0] > 0.75, jnp.nan, x[0]), 0.0 * x[0]
+        return jnp.where(x[0] > 0.75, bad, x[0]), 0.0 * x[0]
 
     _, accepted, fraction, _ = _line_search(obj)
+    assert bool(accepted) and float(fraction) == pytest.approx(0.5)
+
+    # A NaN KL is not "within the trust region" either.
+    def obj_kl(x):
+        return x[0], jnp.where(x[0] > 0.75, jnp.nan, 0.0)
+
+    _, accepted, fraction, _ = _line_search(obj_kl)
     assert bool(accepted) and float(fraction) == pytest.approx(0.5)
 
 
@@ -327,7 +338,7 @@ def test_line_search_all_rejected_leaves_params_unchanged():
 
 def _np_kl(policy, old_out, new_out) -> np.ndarray:
     """Mean KL(old ‖ new) over the batch, float64 closed forms."""
-    if policy.dist.__class__.__name__ == "Categorical":
+    if isinstance(policy.dist, Categorical):
         lp, lq = _np_log_softmax(old_out), _np_log_softmax(new_out)
         return float(np.mean(np.sum(np.exp(lp) * (lp - lq), -1)))
     (mp, lp), (mq, lq) = [tuple(np.asarray(x, np.float64) for x in o) for o in (old_out, new_out)]
@@ -336,7 +347,7 @@ def _np_kl(policy, old_out, new_out) -> np.ndarray:
 
 
 def _np_logp(policy, out, actions) -> np.ndarray:
-    if policy.dist.__class__.__name__ == "Categorical":
+    if isinstance(policy.dist, Categorical):
         return _np_log_softmax(out)[np.arange(len(actions)), np.asarray(actions)]
     mean, log_std = (np.asarray(x, np.float64) for x in out)
     z = (np.asarray(actions, np.float64) - mean) / np.exp(log_std)
@@ -386,13 +397,19 @@ def _trpo_problem(discrete: bool):
 
 
 def _favouring_advantages(discrete: bool, actions) -> jax.Array:
-    """Normalised advantages that favour action 0 (discrete) or a₀ − a₁ large (continuous)."""
+    """Advantages that favour action 0 (discrete) or a₀ − a₁ large (continuous).
+
+    Standardised, then offset by 0.25 so that L(θ_old) = mean(A) ≠ 0 (a reported "gain"
+    that forgot to subtract L(θ_old) would show).
+    """
     actions = np.asarray(actions, np.float64)
     adv = np.where(actions == 0, 1.0, -0.5) if discrete else actions[:, 0] - actions[:, 1]
-    return jnp.asarray((adv - adv.mean()) / adv.std(), jnp.float32)
+    return jnp.asarray((adv - adv.mean()) / adv.std() + 0.25, jnp.float32)
 
 
-def _check_trpo_outcome(policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl):
+def _check_trpo_outcome(
+    policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl
+):
     """Either an accepted step within 2·max_kl that improves the surrogate, or no change."""
     old_out = apply(params, stats, obs)
     new_out = apply(new_params, stats, obs)
@@ -423,7 +440,9 @@ def test_trpo_step_accepted_within_trust_region(discrete):
     adv = _favouring_advantages(discrete, actions)
     max_kl = 0.01
     new_params, metrics = step(params, adv, max_kl, 0.1)
-    _check_trpo_outcome(policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl)
+    _check_trpo_outcome(
+        policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl
+    )
     assert float(metrics.accepted) == 1.0
     # A natural step sized to the trust region: for a KL this small the quadratic model
     # is good, so KL ≈ fraction² · max_kl (measured: 1.1× and 1.4×; the Gaussian's
@@ -475,7 +494,9 @@ def test_trpo_step_natural_direction_on_trust_region_boundary():
     max_kl, damping = 0.01, 0.1
     new_params, metrics = step(params, adv, max_kl, 0.1, damping, flat.size)
     assert float(metrics.accepted) == 1.0
-    _check_trpo_outcome(policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl)
+    _check_trpo_outcome(
+        policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl
+    )
     frac = float(metrics.step_fraction)
     delta = (np.asarray(ravel_pytree(new_params)[0], np.float64) - np.asarray(flat)) / frac
     damped = hess + damping * np.eye(flat.size)
@@ -487,6 +508,37 @@ def test_trpo_step_natural_direction_on_trust_region_boundary():
     assert cos > 0.999, cos
     # Linear prediction of the gain: gᵀΔθ at the taken fraction.
     np.testing.assert_allclose(float(metrics.expected_improvement), frac * g @ delta, rtol=2e-2)
+
+
+def test_trpo_step_backtracks_when_full_step_gains_too_little():
+    # A huge trust region (max_kl = 1) and accept_ratio 0.95: the full step gains
+    # < 0.95 of its linear prediction (measured: 0.92), the half step is accepted.
+    policy, params, stats, obs, actions, step, apply = _trpo_problem(True)
+    _, grad = _categorical_batch_kl_hessian()
+    adv = _favouring_advantages(True, actions)
+    flat, _ = ravel_pytree(params)
+    max_kl, accept_ratio = 1.0, 0.95
+    new_params, metrics = step(params, adv, max_kl, accept_ratio, 0.1, flat.size)
+    _check_trpo_outcome(
+        policy, apply, params, new_params, stats, obs, actions, adv, metrics, max_kl
+    )
+    assert float(metrics.accepted) == 1.0
+    frac = float(metrics.step_fraction)
+    assert frac == 0.5
+    g = np.asarray(grad(flat, adv), np.float64)
+    taken = np.asarray(ravel_pytree(new_params)[0], np.float64) - np.asarray(flat, np.float64)
+    # The reported prediction is for the fraction actually taken.
+    np.testing.assert_allclose(float(metrics.expected_improvement), g @ taken, rtol=1e-2)
+    assert float(metrics.improvement) >= accept_ratio * float(metrics.expected_improvement)
+
+    # Independently: the full step (twice the taken one) fails the sufficient-gain test.
+    _, unravel = ravel_pytree(params)
+    full = unravel(jnp.asarray(np.asarray(flat, np.float64) + taken / frac, jnp.float32))
+    old_out, full_out = apply(params, stats, obs), apply(full, stats, obs)
+    ratio = np.exp(_np_logp(policy, full_out, actions) - _np_logp(policy, old_out, actions))
+    adv64 = np.asarray(adv, np.float64)
+    full_gain = np.mean(ratio * adv64) - np.mean(adv64)
+    assert full_gain < accept_ratio * (g @ taken / frac)
 
 
 @pytest.mark.parametrize("discrete", [True, False], ids=["categorical", "gaussian"])
@@ -506,9 +558,27 @@ def test_trpo_step_zero_advantages_no_nan(discrete):
     new_params, metrics = step(params, adv, 0.01, 0.1)
     flat_new, _ = ravel_pytree(new_params)
     assert np.all(np.isfinite(np.asarray(flat_new)))
-    for name in ("kl", "improvement", "expected_improvement", "step_fraction", "entropy", "grad_norm"):
+    for name in (
+        "kl",
+        "improvement",
+        "expected_improvement",
+        "step_fraction",
+        "entropy",
+        "grad_norm",
+    ):
         assert np.isfinite(float(getattr(metrics, name))), name
     _check_trpo_outcome(policy, apply, params, new_params, stats, obs, actions, adv, metrics, 0.01)
+
+
+def test_trpo_step_nan_advantage_leaves_params_unchanged():
+    # A corrupted batch (one NaN advantage) makes g and every candidate NaN: the step
+    # must be rejected with the old params returned, not NaN params.
+    _, params, _, obs, _, step, _ = _trpo_problem(True)
+    adv = np.zeros(obs.shape[0], np.float32)
+    adv[3] = np.nan
+    new_params, metrics = step(params, jnp.asarray(adv), 0.01, 0.1)
+    assert float(metrics.accepted) == 0.0
+    np.testing.assert_array_equal(ravel_pytree(new_params)[0], ravel_pytree(params)[0])
 
 
 # ----------------------------------------------------------------------------- value fit
@@ -531,7 +601,7 @@ def _value_problem(hidden: tuple[int, ...]):
 
     @jax.jit
     def fit(vs, k, lr):
-        return fit_value(value, vs, stats, obs, targets, k, ValueConfig(lr, 40, 8))
+        return fit_value(value, vs, stats, obs, targets, k, dataclasses.replace(config, lr=lr))
 
     return targets, init, predict, fit
 

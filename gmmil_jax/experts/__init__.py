@@ -132,6 +132,25 @@ def generate_demos(expert: Expert, num_trajectories: int, seed: int) -> data.Dem
     return data.Demonstrations(out["obs"], actions, out["lengths"], out["returns"], meta)
 
 
+def expert_data_for(config: Any) -> data.ExpertData:
+    """The learner's expert input for a ``TrainConfig``: ``num_trajs`` trajectories of
+    ``config.demos`` (default: the shipped ones), every ``config.subsample``-th pair from
+    a random offset drawn per seed, stacked ``[num_seeds, M, …]``."""
+    spec = envs.spec(config.env)
+    if config.demos:
+        demos = data.load(config.demos, spec)
+    else:
+        demos = load_demos(config.env)
+    demos = demos.take(config.num_trajs)
+    seeds = [config.seed + i for i in range(config.num_seeds)]
+    return data.expert_data(demos, config.subsample or 1, seeds)
+
+
+def has_record(task: str, root: Path | None = None) -> bool:
+    """Whether ``task`` has an expert record (for normalised scores)."""
+    return (expert_dir(task, root) / "expert.json").is_file()
+
+
 def normalized_score(task: str, mean_return: float, root: Path | None = None) -> float:
     """(return − random) / (expert − random), from the expert's record."""
     info = json.loads((expert_dir(task, root) / "expert.json").read_text())
@@ -149,6 +168,8 @@ __all__ = [
     "ExpertError",
     "EXPERTS_DIR",
     "evaluate_act",
+    "expert_data_for",
+    "has_record",
     "expert_dir",
     "generate_demos",
     "load_demos",

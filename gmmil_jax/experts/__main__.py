@@ -52,6 +52,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         overrides["iterations"] = args.iterations
     config = preset(
         args.env,
+        algo="true-reward",
         num_seeds=args.num_seeds,
         seed=args.seed,
         run_dir=args.run_dir,

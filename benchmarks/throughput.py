@@ -1,0 +1,99 @@
+"""Env steps per second: the rollout alone, and the full training iteration.
+
+    python benchmarks/throughput.py --env cartpole --num-envs 50 1000 --out benchmarks/results
+
+For each batch size B (environments per run) it times, after compilation,
+- ``rollout``: T steps of the batched env with the policy sampling actions,
+- ``iteration``: a whole compiled chunk (rollout, GAE, TRPO step, value fit),
+and writes one JSON file with device, versions, commit, compile times and steps/s.
+Speed is reported as a ratio within one run (iteration ÷ rollout); absolute numbers
+depend on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+
+from gmmil_jax import envs
+from gmmil_jax.config import preset
+from gmmil_jax.networks import ObsStats, make_policy
+from gmmil_jax.rollout import rollout
+from gmmil_jax.trainer import Trainer, environment_info, seed_keys
+
+
+def _time(fn, *args, repeats: int):
+    out = fn(*args)
+    jax.block_until_ready(out)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn(*args)
+        jax.block_until_ready(out)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_rollout(task: str, num_envs: int, length: int, repeats: int) -> dict:
+    env = envs.make(task, num_envs=num_envs)
+    spec = env.spec
+    policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete)
+    params = policy.init(jax.random.PRNGKey(0))
+    stats = ObsStats.identity(spec.obs_dim)
+    state = env.reset(jax.random.PRNGKey(1))
+    fn = jax.jit(lambda s, k: rollout(env, policy, params, stats, s, k, length))
+    t = time.perf_counter()
+    fn.lower(state, jax.random.PRNGKey(2)).compile()
+    compile_s = time.perf_counter() - t
+    best = _time(fn, state, jax.random.PRNGKey(2), repeats=repeats)
+    return dict(compile_s=compile_s, seconds=best, steps_per_s=num_envs * length / best)
+
+
+def bench_iteration(task: str, num_envs: int, length: int, chunk: int, repeats: int) -> dict:
+    config = preset(task, algo="true-reward", num_envs=num_envs, rollout_length=length, chunk_size=chunk,
+                    iterations=chunk, value={"minibatches": min(10, num_envs * length)})
+    trainer = Trainer(config)
+    state = trainer.init(seed_keys(config))
+    t = time.perf_counter()
+    compiled = jax.jit(jax.vmap(trainer.chunk_one)).lower(state).compile()
+    compile_s = time.perf_counter() - t
+    best = _time(compiled, state, repeats=repeats)
+    return dict(compile_s=compile_s, seconds=best, steps_per_s=chunk * config.batch_size / best,
+                batch_size=config.batch_size, iterations=chunk)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", nargs="+", default=["cartpole"], help="tasks")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[50, 1000], help="batch sizes B")
+    p.add_argument("--rollout-length", type=int, default=100, help="steps T per env per iteration")
+    p.add_argument("--chunk", type=int, default=5, help="iterations per timed chunk")
+    p.add_argument("--repeats", type=int, default=3, help="timed repeats (best kept)")
+    p.add_argument("--out", default="benchmarks/results", help="output folder")
+    args = p.parse_args()
+    info = environment_info()
+    results = []
+    for task in args.env:
+        for b in args.num_envs:
+            r = bench_rollout(task, b, args.rollout_length, args.repeats)
+            it = bench_iteration(task, b, args.rollout_length, args.chunk, args.repeats)
+            row = dict(task=task, num_envs=b, rollout_length=args.rollout_length, rollout=r,
+                       iteration=it, iteration_over_rollout=it["steps_per_s"] / r["steps_per_s"])
+            results.append(row)
+            print(f"{task:<12} B={b:<6} rollout {r['steps_per_s']:>12,.0f} steps/s   "
+                  f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
+                  f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = info["device"].replace(":", "-").replace(" ", "_")
+    path = out / f"throughput-{device}.json"
+    path.write_text(json.dumps(dict(environment=info, args=vars(args), results=results), indent=2))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""GMMIL: the MMD witness as the cost (Kim & Park, Algorithm 1 and "multiple updates").
+
+With the policy batch X = {x_i} (N pairs), the expert set Y = {y_j} (M pairs) and
+features x = standardise([s, a]), the cost of a pair z is the normalised witness
+
+    c(z) = f(z) / MMD,   f(z) = 1/N Σ_i w_i k(x_i, z) − 1/M Σ_j k(y_j, z),
+    MMD² = 1/N² Σ_ii' w_i w_i' k(x_i, x_i') + 1/M² Σ_jj' k(y_j, y_j') − 2/(NM) Σ_ij w_i k(x_i, y_j)
+
+where w_i = 1 for plain GMMIL and w_i = π_θ(a_i|s_i)/π_0(a_i|s_i) for the k-th of several
+TRPO updates on one batch (the paper's c*: its extra term (1/N)Σ(w_i − 1)k(x_i, z) folded
+into the first sum; its norm is the reweighted MMD). The kernel is the sum of two
+Gaussians with bandwidths σ₁ = median ‖y − x⁰‖² (expert vs the *initial* policy's batch)
+and σ₂ = median ‖y − y'‖² (within the expert set). The reward is −c, shifted by its batch
+extreme to be ≥ 0 on tasks that end on failure and ≤ 0 on tasks that end on success.
+
+The authors' code also appends a constant 1 to x and divides by the dimension; both leave
+the median-heuristic kernel unchanged (a constant feature adds nothing to distances, and
+the median scales with them), so they are omitted.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from gmmil_jax import kernels
+from gmmil_jax.config import GMMILConfig
+from gmmil_jax.costs.base import CostLearner
+from gmmil_jax.costs.features import raw_features, sign_shift, weighted_stats
+from gmmil_jax.envs.base import TaskSpec
+from gmmil_jax.networks import ObsStats, standardize
+
+
+@flax.struct.dataclass
+class GMMILState:
+    """Expert features and the kernel, per run."""
+
+    expert_x: jax.Array
+    """[M, D] standardised expert features."""
+    expert_w: jax.Array
+    """[M] 1 for a real pair, 0 for padding."""
+    feature_stats: ObsStats
+    """Standardisation of [s, a] (the expert's mean and std)."""
+    bandwidths: jax.Array
+    """[2] σ₁ (expert vs policy), σ₂ (within expert)."""
+    sum_yy: jax.Array
+    """Σ_jj' k(y_j, y_j') over the expert set (constant while the bandwidths are)."""
+    iteration: jax.Array
+    key: jax.Array
+
+
+def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
+    """The GMMIL cost learner (see the module docstring)."""
+    kw = dict(block_size=config.block_size, precision=config.precision)
+
+    def features(state_stats, obs, actions):
+        x = raw_features(spec, obs, actions)
+        return standardize(x.reshape(-1, x.shape[-1]), state_stats)
+
+    def expert_sum(y, w, bw):
+        return jnp.dot(w, kernels.kernel_sums(y, y, bw, w, **kw))
+
+    def init(key, expert, first_batch):
+        k_med1, k_med2, key = jax.random.split(key, 3)
+        raw = raw_features(spec, expert.obs, expert.actions)
+        stats = weighted_stats(raw, expert.weights)
+        y = standardize(raw, stats)
+        x0 = features(stats, first_batch.obs, first_batch.action)
+        sigma1 = kernels.median_sq_distance(
+            y, x0, k_med1, config.median_samples, x_weights=expert.weights
+        )
+        sigma2 = kernels.median_sq_distance(
+            y, None, k_med2, config.median_samples, x_weights=expert.weights
+        )
+        bw = jnp.stack([sigma1, sigma2])
+        return GMMILState(y, expert.weights, stats, bw, expert_sum(y, expert.weights, bw),
+                          jnp.int32(0), key)
+
+    def reward(state, batch, weights=None):
+        x = features(state.feature_stats, batch.obs, batch.action)
+        n = x.shape[0]
+        w = jnp.ones(n, x.dtype) if weights is None else weights.reshape(-1)
+        sx, sy = kernels.embedding_sums(
+            x, x, state.expert_x, state.bandwidths, w, state.expert_w, mesh=mesh, **kw
+        )
+        m = jnp.sum(state.expert_w)
+        mmd2 = jnp.dot(w, sx) / n**2 + state.sum_yy / m**2 - 2.0 * jnp.dot(w, sy) / (n * m)
+        cost = (sx / n - sy / m) / jnp.sqrt(jnp.maximum(mmd2, 1e-12))
+        r = sign_shift(-cost, spec.ends_on).reshape(batch.reward.shape)
+        return r, dict(mmd2=mmd2, sigma1=state.bandwidths[0], sigma2=state.bandwidths[1])
+
+    def update(state, batch):
+        it = state.iteration + 1
+        if config.bandwidth_update_every <= 0:
+            return state.replace(iteration=it), {}
+        key, k_med = jax.random.split(state.key)
+        x = features(state.feature_stats, batch.obs, batch.action)
+        new_sigma1 = kernels.median_sq_distance(
+            state.expert_x, x, k_med, config.median_samples, x_weights=state.expert_w
+        )
+        refresh = (it % config.bandwidth_update_every) == 0
+        bw = jnp.where(refresh, state.bandwidths.at[0].set(new_sigma1), state.bandwidths)
+        sum_yy = jax.lax.cond(
+            refresh, lambda: expert_sum(state.expert_x, state.expert_w, bw), lambda: state.sum_yy
+        )
+        return state.replace(iteration=it, key=key, bandwidths=bw, sum_yy=sum_yy), {}
+
+    return CostLearner(init, reward, update, name="gmmil")

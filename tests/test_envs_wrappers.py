@@ -1,0 +1,92 @@
+"""The batched, auto-resetting env: truncation apart from termination, episode stats."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gmmil_jax import envs
+from gmmil_jax.rollout import evaluate, random_act_fn, record_episodes
+
+
+def _run(env, actions_fn, steps, key=0):
+    state = env.reset(jax.random.PRNGKey(key))
+    step = jax.jit(env.step)
+    out = []
+    for t in range(steps):
+        nxt = step(state, actions_fn(t))
+        out.append((state, nxt))
+        state = nxt
+    return out
+
+
+def test_time_limit_truncates_and_resets():
+    # MountainCar pushing right from the valley never reaches the goal in 200 steps:
+    # the episode must end by truncation exactly at step 200, not by termination.
+    env = envs.make("mountaincar", num_envs=3)
+    hist = _run(env, lambda t: jnp.full(3, 2, jnp.int32), 201)
+    dones = np.array([np.asarray(n.done) for _, n in hist])
+    trunc = np.array([np.asarray(n.info["truncated"]) for _, n in hist])
+    term = np.array([np.asarray(n.info["terminated"]) for _, n in hist])
+    assert term.sum() == 0
+    assert np.all(trunc[199] == 1) and trunc[:199].sum() == 0 and np.all(dones == trunc)
+    last = hist[199][1]
+    np.testing.assert_allclose(np.asarray(last.metrics["episode_return"]), -200.0)
+    np.testing.assert_allclose(np.asarray(last.metrics["episode_length"]), 200.0)
+    # after the reset: a fresh start in the reset range, counters back to 0
+    assert np.all(np.asarray(last.info["steps"]) == 0)
+    assert np.all(np.asarray(last.info["return"]) == 0)
+    assert np.all((np.asarray(last.obs[:, 0]) >= -0.6) & (np.asarray(last.obs[:, 0]) <= -0.4))
+    assert np.all(np.asarray(last.obs[:, 1]) == 0.0)
+    # final_obs is the pre-reset observation (the car is not back in the reset range)
+    assert not np.allclose(np.asarray(last.info["final_obs"]), np.asarray(last.obs))
+
+
+def test_termination_is_not_truncation_and_resets_freshly():
+    env = envs.make("cartpole", num_envs=4)
+    hist = _run(env, lambda t: jnp.ones(4, jnp.int32), 40)  # always push right: falls
+    term = np.array([np.asarray(n.info["terminated"]) for _, n in hist])
+    trunc = np.array([np.asarray(n.info["truncated"]) for _, n in hist])
+    assert trunc.sum() == 0 and np.all(term.sum(0) >= 1)
+    t_end = int(np.argmax(term[:, 0]))
+    end = hist[t_end][1]
+    length = float(end.metrics["episode_length"][0])
+    assert length == t_end + 1 and float(end.metrics["episode_return"][0]) == length
+    # the terminal observation is beyond the threshold, the new one is a fresh reset
+    final = np.asarray(end.info["final_obs"][0])
+    assert abs(final[0]) > 2.4 or abs(final[2]) > 12 * 2 * np.pi / 360
+    assert np.all(np.abs(np.asarray(end.obs[0])) <= 0.05)
+    # fresh resets differ between environment copies (per-copy keys)
+    firsts = [np.asarray(hist[int(np.argmax(term[:, i]))][1].obs[i]) for i in range(4)]
+    assert len({tuple(f) for f in firsts}) == 4
+
+
+def test_wrong_batch_of_actions_is_a_clear_error():
+    env = envs.make("cartpole", num_envs=4)
+    state = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="batch of 4 actions"):
+        env.step(state, jnp.zeros(3, jnp.int32))
+    with pytest.raises(ValueError, match="integer scalar action"):
+        env.step(state, jnp.zeros(4, jnp.float32))
+
+
+def test_unknown_task_names_the_known_ones():
+    with pytest.raises(ValueError, match="unknown task 'cartpol'.*cartpole"):
+        envs.make("cartpol")
+
+
+def test_evaluate_and_record_agree_on_first_episodes():
+    env = envs.make("cartpole", num_envs=16)
+    act = random_act_fn(env)
+    key = jax.random.PRNGKey(3)
+    returns, lengths = jax.jit(lambda k: evaluate(env, act, k))(key)
+    rec = jax.jit(lambda k: record_episodes(env, act, k))(key)
+    np.testing.assert_array_equal(np.asarray(returns), np.asarray(rec["returns"]))
+    np.testing.assert_array_equal(np.asarray(lengths), np.asarray(rec["lengths"]))
+    assert rec["obs"].shape == (16, 200, 4)
+    # cartpole pays +1 per step: return = length; padding after the episode is zero
+    np.testing.assert_array_equal(np.asarray(rec["returns"]), np.asarray(rec["lengths"]))
+    n0 = int(rec["lengths"][0])
+    assert np.all(np.asarray(rec["obs"][0, n0:]) == 0) and np.any(np.asarray(rec["obs"][0, :n0]) != 0)
+    # random cartpole lasts about 22 steps (gym's known figure)
+    assert 12 < float(returns.mean()) < 35

@@ -1,0 +1,70 @@
+"""The shipped experts: they load, score what their record says, and their demos fit."""
+
+import jax
+import numpy as np
+import pytest
+
+from gmmil_jax import data, envs
+from gmmil_jax.experts import (
+    ExpertError,
+    evaluate_act,
+    generate_demos,
+    load_demos,
+    load_expert,
+    normalized_score,
+    shipped,
+)
+
+# What issue 2 asks of the experts, on the true task reward.
+MIN_RETURN = {"cartpole": 195.0, "acrobot": -80.0, "mountaincar": -110.0}
+
+
+def test_all_classic_experts_are_shipped():
+    assert set(MIN_RETURN) <= set(shipped())
+
+
+@pytest.mark.parametrize("task", sorted(MIN_RETURN))
+def test_expert_scores_its_record(task):
+    expert = load_expert(task)
+    info = expert.info
+    assert info["eval_return"]["mean"] >= MIN_RETURN[task]
+    assert info["random_return"]["mean"] < info["eval_return"]["mean"]
+    # a fresh evaluation (other seed) agrees with the record within sampling error
+    returns = evaluate_act(task, expert.act_fn(False), 50, seed=123)
+    se = max(info["eval_return"]["std"], returns.std()) / np.sqrt(50)
+    assert abs(returns.mean() - info["eval_return"]["mean"]) < 4 * se + 1.0
+    assert returns.mean() >= MIN_RETURN[task] - 3.0
+    assert normalized_score(task, info["eval_return"]["mean"]) == pytest.approx(1.0)
+    assert normalized_score(task, info["random_return"]["mean"]) == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("task", sorted(MIN_RETURN))
+def test_shipped_demos(task):
+    demos = load_demos(task)
+    spec = envs.spec(task)
+    assert demos.num_trajectories >= 10
+    assert demos.metadata["task"] == task and demos.metadata["sampling"] == "stochastic"
+    assert demos.obs.shape[1:] == (spec.max_episode_steps, spec.obs_dim)
+    # the recorded returns are the demos' own (cartpole/mountaincar: ±1 per step)
+    if task == "cartpole":
+        np.testing.assert_array_equal(demos.returns, demos.lengths)
+    if task == "mountaincar":
+        np.testing.assert_array_equal(demos.returns, -demos.lengths)
+    assert demos.returns.mean() >= MIN_RETURN[task] - 5.0
+
+
+def test_demos_are_reproducible_from_the_expert():
+    expert = load_expert("cartpole")
+    a = generate_demos(expert, 4, seed=7)
+    b = generate_demos(expert, 4, seed=7)
+    np.testing.assert_array_equal(a.obs, b.obs)
+    np.testing.assert_array_equal(a.actions, b.actions)
+
+
+def test_missing_expert_is_a_clear_error(tmp_path):
+    with pytest.raises(ExpertError, match="no expert for 'cartpole'.*experts train"):
+        load_expert("cartpole", root=tmp_path)
+    with pytest.raises(ExpertError, match="no demonstrations"):
+        load_demos("cartpole", root=tmp_path)
+    with pytest.raises(data.DatasetError, match="asked for 999"):
+        load_demos("cartpole", 999)
