@@ -1,0 +1,383 @@
+"""Kernels, the median heuristic, MMD² and the witness (gmmil_jax.kernels).
+
+* Every quantity against a float64 NumPy reference written from the module docstring
+  (dense kernel matrices, no blocks), on random data; the package runs in float32, so
+  the tolerance is a relative error of 1e-4 (max |error| / max |reference|).
+* Blockwise evaluation (block sizes 7 and 16, N, M, L not multiples of them) against
+  one block holding everything.
+* Sharded against unsharded, in a subprocess that sees 4 CPU devices (XLA's device
+  count must be fixed before jax starts, so it cannot be done in this process).
+* Properties: MMD²_b(X, X) = 0; MMD²_u is unbiased (mean over 200 small draws ≈ 0 for
+  p = q, ≈ the population value for p ≠ q, in standard errors) while MMD²_b is not;
+  random Fourier features converge to the exact witness.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gmmil_jax import kernels
+
+RTOL = 1e-4
+BW = np.array([0.8, 3.0])  # two bandwidths, of the order of the squared distances below
+
+
+def rel_err(got, ref) -> float:
+    got, ref = np.asarray(got, np.float64), np.asarray(ref, np.float64)
+    return float(np.max(np.abs(got - ref)) / max(np.max(np.abs(ref)), 1e-300))
+
+
+def f32(a):
+    return jnp.asarray(a, jnp.float32)
+
+
+# ----------------------------------------------------------------------------- references
+
+
+def np_kernel(a, b, bw):
+    """Σ_σ exp(−‖a_i − b_j‖²/σ) in float64, from explicit differences."""
+    d = np.sum((a[:, None, :].astype(np.float64) - b[None, :, :]) ** 2, axis=-1)
+    return sum(np.exp(-d / s) for s in np.asarray(bw, np.float64))
+
+
+def np_witness(z, x, y, bw, wx=None, wy=None):
+    wx = np.ones(len(x)) if wx is None else np.asarray(wx, np.float64)
+    wy = np.ones(len(y)) if wy is None else np.asarray(wy, np.float64)
+    return np_kernel(z, x, bw) @ wx / len(x) - np_kernel(z, y, bw) @ wy / wy.sum()
+
+
+def np_mmd2(x, y, bw, unbiased=False):
+    kxx, kyy, kxy = np_kernel(x, x, bw), np_kernel(y, y, bw), np_kernel(x, y, bw)
+    n, m = len(x), len(y)
+    if not unbiased:
+        return kxx.sum() / n**2 + kyy.sum() / m**2 - 2 * kxy.sum() / (n * m)
+    off = lambda k: k.sum() - np.trace(k)  # noqa: E731
+    return off(kxx) / (n * (n - 1)) + off(kyy) / (m * (m - 1)) - 2 * kxy.sum() / (n * m)
+
+
+def gaussian_pair_mmd2(mu, s2, dim, bw):
+    """Population MMD² of N(0, s²I) vs N(μ, s²I) under Σ_σ exp(−‖δ‖²/σ), closed form.
+
+    δ = x − x' ~ N(m, 2s²I) per coordinate, and E exp(−δ²/σ) = (1 + 4s²/σ)^{-1/2}
+    exp(−m²/(σ + 4s²)); so MMD² = Σ_σ (1 + 4s²/σ)^{-D/2} (2 − 2 exp(−‖μ‖²/(σ + 4s²))).
+    """
+    return sum((1 + 4 * s2 / s) ** (-dim / 2) * (2 - 2 * np.exp(-np.sum(mu**2) / (s + 4 * s2)))
+               for s in bw)
+
+
+@pytest.fixture(scope="module")
+def data():
+    """x [53, 3] (policy), y [41, 3] (expert, shifted), z [37, 3]; none a multiple of 7 or 16."""
+    rng = np.random.default_rng(0)
+    return dict(
+        x=rng.normal(size=(53, 3)),
+        y=rng.normal(size=(41, 3)) * 1.2 + 0.4,
+        z=rng.normal(size=(37, 3)) * 1.5,
+        wx=rng.uniform(0.2, 2.0, size=53),
+    )
+
+
+# ----------------------------------------------------------------------------- float64 references
+
+
+def test_gaussian_kernel_matches_numpy(data):
+    got = kernels.gaussian_kernel(f32(data["z"]), f32(data["x"]), f32(BW))
+    assert got.shape == (37, 53)
+    assert rel_err(got, np_kernel(data["z"], data["x"], BW)) <= RTOL
+    # k(a, a) = K, the number of bandwidths (the unbiased MMD² relies on it)
+    diag = np.diag(np.asarray(kernels.gaussian_kernel(f32(data["x"]), f32(data["x"]), f32(BW))))
+    np.testing.assert_allclose(diag, len(BW), rtol=1e-5)
+
+
+def test_sq_distances_are_clipped_at_zero():
+    a = f32(np.full((3, 2), 1e3) + np.arange(3)[:, None] * 1e-4)
+    assert np.all(np.asarray(kernels.sq_distances(a, a)) >= 0.0)
+
+
+@pytest.mark.parametrize("block_size", [7, 16, 4096])
+def test_kernel_sums_weighted_matches_numpy(data, block_size):
+    got = kernels.kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), f32(data["wx"]),
+                              block_size=block_size)
+    ref = np_kernel(data["z"], data["x"], BW) @ data["wx"]
+    assert got.shape == (37,)
+    assert rel_err(got, ref) <= RTOL
+    unweighted = kernels.kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), block_size=block_size)
+    assert rel_err(unweighted, np_kernel(data["z"], data["x"], BW).sum(1)) <= RTOL
+
+
+@pytest.mark.parametrize("block_size", [7, 16, 4096])
+def test_witness_with_weights_and_padding_matches_numpy(data, block_size):
+    x, y, z, wx = data["x"], data["y"], data["z"], data["wx"]
+    # 9 padded expert rows of garbage, masked by y_weights: M is the number of real rows
+    garbage = np.random.default_rng(1).normal(size=(9, 3)) * 50.0
+    y_pad = np.concatenate([y, garbage])
+    mask = np.concatenate([np.ones(len(y)), np.zeros(9)])
+    ref = np_witness(z, x, y, BW, wx)
+    got = kernels.witness(f32(z), f32(x), f32(y_pad), f32(BW), f32(wx), f32(mask),
+                          block_size=block_size)
+    assert got.shape == (37,)
+    assert rel_err(got, ref) <= RTOL
+    # the same without padding, and the unweighted witness
+    got = kernels.witness(f32(z), f32(x), f32(y), f32(BW), f32(wx), block_size=block_size)
+    assert rel_err(got, ref) <= RTOL
+    got = kernels.witness(f32(z), f32(x), f32(y), f32(BW), block_size=block_size)
+    assert rel_err(got, np_witness(z, x, y, BW)) <= RTOL
+
+
+@pytest.mark.parametrize("block_size", [7, 16, 4096])
+@pytest.mark.parametrize("unbiased", [False, True])
+def test_mmd2_matches_numpy(data, block_size, unbiased):
+    got = kernels.mmd2(f32(data["x"]), f32(data["y"]), f32(BW), unbiased=unbiased,
+                       block_size=block_size)
+    assert got.shape == ()
+    assert rel_err(got, np_mmd2(data["x"], data["y"], BW, unbiased)) <= RTOL
+
+
+def test_mmd2_from_sums_equals_mmd2(data):
+    x, y = data["x"], data["y"]
+    sums = [np_kernel(a, b, BW).sum() for a, b in ((x, x), (y, y), (x, y))]
+    got = kernels.mmd2_from_sums(*map(jnp.float32, sums), len(x), len(y))
+    assert rel_err(got, np_mmd2(x, y, BW)) <= RTOL
+
+
+# ----------------------------------------------------------------------------- blockwise = unblocked
+
+
+@pytest.mark.parametrize("block_size", [7, 16])
+def test_blockwise_equals_one_block(data, block_size):
+    x, y, z, wx = (f32(data[k]) for k in ("x", "y", "z", "wx"))
+    big = 4096  # ≥ every N, M, L here: a single block
+    tight = 1e-5  # the same float32 sums in a different order
+    pairs = [
+        (kernels.kernel_sums(z, x, f32(BW), wx, block_size=block_size),
+         kernels.kernel_sums(z, x, f32(BW), wx, block_size=big)),
+        (kernels.witness(z, x, y, f32(BW), wx, block_size=block_size),
+         kernels.witness(z, x, y, f32(BW), wx, block_size=big)),
+        (kernels.mmd2(x, y, f32(BW), block_size=block_size),
+         kernels.mmd2(x, y, f32(BW), block_size=big)),
+        (kernels.mmd2(x, y, f32(BW), unbiased=True, block_size=block_size),
+         kernels.mmd2(x, y, f32(BW), unbiased=True, block_size=big)),
+    ]
+    for blocked, whole in pairs:
+        assert rel_err(blocked, whole) <= tight
+
+
+# ----------------------------------------------------------------------------- MMD² properties
+
+
+def test_biased_mmd2_of_a_set_with_itself_is_zero(data):
+    for block_size in (7, 4096):
+        v = kernels.mmd2(f32(data["x"]), f32(data["x"]), f32(BW), block_size=block_size)
+        assert abs(float(v)) <= 1e-6
+    # and it is clearly positive between different sets
+    assert float(kernels.mmd2(f32(data["x"]), f32(data["y"]), f32(BW))) > 1e-2
+
+
+@pytest.fixture(scope="module")
+def draws_mmd2():
+    """Biased and unbiased MMD² of 200 independent draws, n = 8 vs m = 10 points in 2-D."""
+    n, m, dim, reps = 8, 10, 2, 200
+
+    @jax.jit
+    def both(key, shift):
+        kx, ky = jax.random.split(key)
+        x = jax.random.normal(kx, (n, dim))
+        y = jax.random.normal(ky, (m, dim)) + shift
+        return (kernels.mmd2(x, y, f32(BW)), kernels.mmd2(x, y, f32(BW), unbiased=True))
+
+    run = jax.jit(jax.vmap(both, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(42), reps)
+    return lambda shift: [np.asarray(v, np.float64) for v in run(keys, f32(shift))]
+
+
+def test_unbiased_mmd2_is_unbiased_for_equal_distributions(draws_mmd2):
+    biased, unbiased = draws_mmd2(np.zeros(2))
+    se = unbiased.std(ddof=1) / np.sqrt(len(unbiased))
+    assert abs(unbiased.mean()) < 4 * se
+    assert (unbiased < 0).any()  # an unbiased estimate of 0 must go negative
+    # the biased one is ≥ 0 always, and its mean is many standard errors above 0
+    assert (biased >= -1e-6).all()
+    assert biased.mean() > 10 * biased.std(ddof=1) / np.sqrt(len(biased))
+
+
+def test_unbiased_mmd2_mean_matches_population_value(draws_mmd2):
+    mu = np.array([0.8, 0.0])
+    # population value: closed form, and an estimate from 3000 + 3000 samples that agrees
+    population = gaussian_pair_mmd2(mu, 1.0, 2, BW)
+    rng = np.random.default_rng(3)
+    big = kernels.mmd2(f32(rng.normal(size=(3000, 2))), f32(rng.normal(size=(3000, 2)) + mu),
+                       f32(BW), unbiased=True)
+    assert abs(float(big) - population) < 0.05 * population
+    biased, unbiased = draws_mmd2(mu)
+    se = unbiased.std(ddof=1) / np.sqrt(len(unbiased))
+    assert abs(unbiased.mean() - population) < 4 * se
+    # the biased estimator of the same draws overshoots by many standard errors
+    assert biased.mean() - population > 10 * biased.std(ddof=1) / np.sqrt(len(biased))
+
+
+# ----------------------------------------------------------------------------- median heuristic
+
+
+def np_median_pairs(x, y=None):
+    if y is None:
+        d = np.sum((x[:, None] - x[None]) ** 2, -1)
+        return np.median(d[np.triu_indices(len(x), 1)])
+    return np.median(np.sum((x[:, None] - y[None]) ** 2, -1))
+
+
+def test_median_sq_distance_matches_numpy(data):
+    x, y = data["x"], data["y"]
+    assert rel_err(kernels.median_sq_distance(f32(x), f32(y)), np_median_pairs(x, y)) <= RTOL
+    assert rel_err(kernels.median_sq_distance(f32(x)), np_median_pairs(x)) <= RTOL
+
+
+def test_median_sq_distance_leaves_out_rows_of_weight_zero(data):
+    x, y = data["x"], data["y"]
+    rng = np.random.default_rng(5)
+    xg = np.concatenate([x, rng.normal(size=(7, 3)) * 100.0])  # padding: far-away garbage
+    yg = np.concatenate([y, rng.normal(size=(4, 3)) * 100.0])
+    wx = np.concatenate([np.ones(len(x)), np.zeros(7)])
+    wy = np.concatenate([np.ones(len(y)), np.zeros(4)])
+    got = kernels.median_sq_distance(f32(xg), f32(yg), x_weights=f32(wx), y_weights=f32(wy))
+    assert rel_err(got, np_median_pairs(x, y)) <= RTOL
+    got = kernels.median_sq_distance(f32(xg), x_weights=f32(wx))
+    assert rel_err(got, np_median_pairs(x)) <= RTOL
+    # interleaved padding too (the mask is per row, not a suffix)
+    perm = rng.permutation(len(xg))
+    got = kernels.median_sq_distance(f32(xg[perm]), x_weights=f32(wx[perm]))
+    assert rel_err(got, np_median_pairs(x)) <= RTOL
+
+
+def test_median_sq_distance_subsampled_is_a_reasonable_estimate():
+    """3000 × 2500 rows subsampled to 512 each: the estimate lies between the 45th and 55th
+    percentiles of all 7.5M distances (over 30 keys, 256 rows already stay within
+    0.46–0.54; 512 rows halve the spread), and the padding stays out."""
+    rng = np.random.default_rng(7)
+    x, y = rng.normal(size=(3000, 3)), rng.normal(size=(2500, 3)) + 0.5
+    d_xy = np.sum((x[:, None] - y[None]) ** 2, -1).ravel()
+    d_xx = np.sum((x[:, None] - x[None]) ** 2, -1)[np.triu_indices(3000, 1)]
+    band = lambda d: np.quantile(d, [0.45, 0.55])  # noqa: E731
+    wx = (rng.uniform(size=3000) > 0.1).astype(np.float32)  # ~10% padding rows ...
+    xg = np.where(wx[:, None] > 0, x, 1e3)  # ... holding far-away garbage
+
+    med = jax.jit(lambda k, a, b, w: kernels.median_sq_distance(a, b, k, 512, x_weights=w))
+    med_self = jax.jit(lambda k, a: kernels.median_sq_distance(a, None, k, 512))
+    lo_xy, hi_xy = band(d_xy)
+    lo_xx, hi_xx = band(d_xx)
+    lo_w, hi_w = band(np.sum((x[wx > 0][:, None] - y[None]) ** 2, -1).ravel())
+    ones = f32(np.ones(3000))
+    values = []
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        v = float(med(key, f32(x), f32(y), ones))
+        assert lo_xy <= v <= hi_xy
+        assert lo_xx <= float(med_self(key, f32(x))) <= hi_xx
+        assert lo_w <= float(med(key, f32(xg), f32(y), f32(wx))) <= hi_w
+        values.append(v)
+    assert len(set(values)) > 1  # the key chooses the subsample
+    assert float(med(jax.random.PRNGKey(0), f32(x), f32(y), ones)) == values[0]
+    with pytest.raises(ValueError, match="pass a key"):
+        kernels.median_sq_distance(f32(x), f32(y), None, 512)
+
+
+# ----------------------------------------------------------------------------- random features
+
+
+def test_rff_witness_approaches_exact_witness():
+    """Monte-Carlo error ∝ sqrt(K/F). Measured max |error| over 200 queries (10 keys):
+    F = 64: 0.05–0.14; F = 4096: 0.007–0.017, against a witness of max |f| ≈ 0.34. The
+    bound 0.05 for F = 4096 leaves ~3× headroom and is still 7× below the witness scale."""
+    rng = np.random.default_rng(11)
+    z, x = f32(rng.normal(size=(200, 3))), f32(rng.normal(size=(300, 3)))
+    y = f32(rng.normal(size=(250, 3)) * 1.3 + 0.3)
+    bw = f32([2.0, 8.0])
+    exact = np.asarray(kernels.witness(z, x, y, bw))
+    assert np.abs(exact).max() > 0.2
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        errors = {}
+        for f in (64, 4096):
+            params = kernels.rff_params(key, 3, bw, f)
+            assert params["omega"].shape == (2, 3, f)
+            assert kernels.rff_features(x, params).shape == (300, 2 * f)
+            approx = np.asarray(kernels.rff_witness(z, x, y, params))
+            errors[f] = np.abs(approx - exact).max()
+        assert errors[4096] < errors[64]
+        assert errors[4096] < 0.05
+
+
+def test_rff_features_approximate_the_kernel():
+    rng = np.random.default_rng(12)
+    a = rng.normal(size=(40, 3))
+    params = kernels.rff_params(jax.random.PRNGKey(0), 3, f32(BW), 8192)
+    phi = np.asarray(kernels.rff_features(f32(a), params), np.float64)
+    # entrywise Monte-Carlo error ~ sqrt(K/F) ≈ 0.016; 0.08 is 5 of those
+    assert np.abs(phi @ phi.T - np_kernel(a, a, BW)).max() < 0.08
+
+
+# ----------------------------------------------------------------------------- sharded = unsharded
+
+_SHARDED_SCRIPT = textwrap.dedent(
+    """
+    import json
+    import jax, jax.numpy as jnp, numpy as np
+    from gmmil_jax import kernels
+
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("data",))
+    rng = np.random.default_rng(0)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    x, y = f32(rng.normal(size=(53, 3))), f32(rng.normal(size=(41, 3)) + 0.4)
+    wx = f32(rng.uniform(0.2, 2.0, 53))
+    wy = f32(np.r_[np.ones(35), np.zeros(6)])
+    bw = f32([0.8, 3.0])
+
+    def rel(a, b):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+    witness = jax.jit(kernels.witness, static_argnames=("block_size", "mesh"))
+    mmd2 = jax.jit(kernels.mmd2, static_argnames=("unbiased", "block_size", "mesh"))
+    out = dict(devices=len(jax.devices()), mesh_size=mesh.size, witness={}, mmd2={})
+    # L not divisible by 4, divisible, fewer rows than devices; blocks of 7 and one block
+    for L, bs in ((37, 7), (40, 7), (3, 7), (37, 2048)):
+        z = f32(rng.normal(size=(L, 3)))
+        ref = witness(z, x, y, bw, wx, wy, block_size=bs)
+        got = witness(z, x, y, bw, wx, wy, block_size=bs, mesh=mesh)
+        out["witness"][f"L={L},block={bs}"] = [rel(got, ref), list(got.shape)]
+    for n, unbiased in ((53, False), (53, True), (40, False)):
+        ref = mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16)
+        got = mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16, mesh=mesh)
+        out["mmd2"][f"N={n},unbiased={unbiased}"] = rel(got, ref); print(n, unbiased, float(ref), float(got), float(kernels.mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16, mesh=mesh)), float(kernels.mmd2(x[:n], x[:n], bw)))
+    print("RESULT " + json.dumps(out))
+    """
+)
+
+
+def test_sharded_equals_unsharded_on_four_cpu_devices():
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+    cache = jax.config.jax_compilation_cache_dir  # share the session's compile cache (conftest)
+    if cache:
+        env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT], env=env, capture_output=True,
+                          text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    out = json.loads(line[len("RESULT "):])
+    assert out["devices"] == 4 and out["mesh_size"] == 4
+    assert len(out["witness"]) == 4 and len(out["mmd2"]) == 3
+    for name, (err, shape) in out["witness"].items():
+        assert err <= 1e-6, name
+        assert shape == [int(name.split(",")[0][2:])], name
+    for name, err in out["mmd2"].items():
+        assert err <= 1e-6, name
