@@ -82,6 +82,9 @@ class Trainer:
             self.spec.obs_dim, self.spec.action_dim, self.spec.discrete, config.policy_hidden
         )
         self.value = make_value(self.spec.obs_dim, config.value_hidden)
+        if mesh is None and config.gmmil.shard and jax.local_device_count() > 1:
+            mesh = jax.sharding.Mesh(np.array(jax.local_devices()), ("data",))
+        self.mesh = mesh
         self.cost = cost if cost is not None else costs.from_config(config, mesh)
         self.chunk_size = chunk_length(config.iterations, config.chunk_size)
         self.num_traces = 0

@@ -90,3 +90,15 @@ def test_evaluate_and_record_agree_on_first_episodes():
     assert np.all(np.asarray(rec["obs"][0, n0:]) == 0) and np.any(np.asarray(rec["obs"][0, :n0]) != 0)
     # random cartpole lasts about 22 steps (gym's known figure)
     assert 12 < float(returns.mean()) < 35
+
+
+def test_brax_training_wrappers_accept_the_raw_tasks():
+    from brax.envs.wrappers import training
+
+    env = training.wrap(envs.make_raw("acrobot"), episode_length=200, action_repeat=1)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 5))
+    step = jax.jit(env.step)
+    for _ in range(3):
+        state = step(state, jnp.ones(5, jnp.int32))
+    assert state.obs.shape == (5, 4)
+    assert np.all(np.asarray(state.info["steps"]) == 3)

@@ -353,10 +353,15 @@ _SHARDED_SCRIPT = textwrap.dedent(
         ref = witness(z, x, y, bw, wx, wy, block_size=bs)
         got = witness(z, x, y, bw, wx, wy, block_size=bs, mesh=mesh)
         out["witness"][f"L={L},block={bs}"] = [rel(got, ref), list(got.shape)]
+    # MMD² is a difference of three kernel means of order 1: float32 reordering moves it
+    # by a few ulps of those, so its error is measured against their size
     for n, unbiased in ((53, False), (53, True), (40, False)):
         ref = mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16)
         got = mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16, mesh=mesh)
-        out["mmd2"][f"N={n},unbiased={unbiased}"] = rel(got, ref); print(n, unbiased, float(ref), float(got), float(kernels.mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16, mesh=mesh)), float(kernels.mmd2(x[:n], x[:n], bw)))
+        k = lambda a, b: float(jnp.mean(kernels.gaussian_kernel(a, b, bw)))
+        scale = k(x[:n], x[:n]) + k(y, y) + 2 * k(x[:n], y)
+        out["mmd2"][f"N={n},unbiased={unbiased}"] = [
+            rel(got, ref), abs(float(got) - float(ref)) / scale, float(ref)]
     print("RESULT " + json.dumps(out))
     """
 )
@@ -379,5 +384,7 @@ def test_sharded_equals_unsharded_on_four_cpu_devices():
     for name, (err, shape) in out["witness"].items():
         assert err <= 1e-6, name
         assert shape == [int(name.split(",")[0][2:])], name
-    for name, err in out["mmd2"].items():
-        assert err <= 1e-6, name
+    for name, (err, err_of_scale, value) in out["mmd2"].items():
+        assert value > 0.02, name
+        assert err <= 1e-5, name  # relative to the value itself: 1.5e-6 to 3e-6 measured
+        assert err_of_scale <= 1e-6, name

@@ -34,8 +34,8 @@ def error_lines(proc):
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    proc = run_cli("--env", "cartpole", "--iterations", "4", "--chunk-size", "2", *TINY,
-                   "--run-dir", str(root), "--name", "smoke")
+    proc = run_cli("--env", "cartpole", "--algo", "true-reward", "--iterations", "4",
+                   "--chunk-size", "2", *TINY, "--run-dir", str(root), "--name", "smoke")
     assert proc.returncode == 0, proc.stderr[-2000:]
     return root, proc
 
@@ -55,6 +55,20 @@ def test_smoke_run_writes_the_run_folder(smoke_run):
     assert json.loads((run / "summary.json").read_text())["iterations"] == 4
 
 
+@pytest.mark.parametrize("algo", ["gmmil", "bc"])
+def test_imitation_smoke_run(algo, tmp_path):
+    proc = run_cli("--env", "cartpole", "--algo", algo, "--num-trajs", "1", "--iterations", "2",
+                   "--chunk-size", "2", "--bc.steps", "200", *TINY, "--run-dir", str(tmp_path),
+                   "--name", algo)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((tmp_path / algo / "summary.json").read_text())
+    assert len(summary["normalized_score"]) == 1
+    line = [l for l in proc.stdout.splitlines() if l.startswith("[cartpole")][-1]
+    assert "score" in line and "true return" in line
+    if algo == "gmmil":
+        assert "MMD²" in line
+
+
 def test_help_documents_every_option():
     proc = run_cli("--help")
     assert proc.returncode == 0
@@ -70,7 +84,13 @@ def test_help_documents_every_option():
         (["--env", "cartpole", "--num-envs", "0"], "--num-envs must be positive"),
         (["--env", "cartpole", "--gamma", "1.5"], "--gamma must be in"),
         (["--env", "cartpole", "--trpo.max-kl", "-1"], "--trpo.max-kl must be positive"),
-        (["--env", "cartpole", "--shaping", "nope"], "unknown shaping 'nope'"),
+        (["--env", "cartpole", "--algo", "true-reward", "--shaping", "nope"], "unknown shaping 'nope'"),
+        (["--env", "cartpole", "--num-trajs", "999"], "asked for 999 trajectories"),
+        (["--env", "cartpole", "--num-trajs", "0"], "--num-trajs must be positive"),
+        (["--env", "cartpole", "--subsample", "0"], "--subsample must be positive"),
+        (["--env", "cartpole", "--demos", "gmmil_jax/experts/acrobot/demos.npz"],
+         "dataset is for task 'acrobot', not 'cartpole'"),
+        (["--env", "cartpole", "--demos", "/nonexistent/demos.npz"], "no dataset at"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, message, tmp_path):
