@@ -20,6 +20,7 @@ later; GAIL's loss falls and its accuracy rises on a fixed pair of batches.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -69,8 +70,9 @@ def random_batch(spec, seed: int, shift: float = 0.5, scale: float = 1.3) -> Tra
     return make_batch(obs, rng.integers(0, spec.action_dim, size=(T, B)))
 
 
-def random_expert(spec, seed: int, m: int = 23, pad: int = 0, interleave: bool = False):
-    """``m`` real expert pairs and ``pad`` rows of garbage with weight 0.
+def random_expert(spec, seed: int, m: int = 23, pad: int = 4, interleave: bool = False):
+    """``m`` real expert pairs and ``pad`` rows of garbage with weight 0 (M = 27 rows by
+    default: most tests share that shape, so each jitted learner compiles once).
 
     Returns (ExpertData, real obs [m, obs_dim], real actions [m]) in the order they are stored."""
     rng = np.random.default_rng(seed)
@@ -83,7 +85,8 @@ def random_expert(spec, seed: int, m: int = 23, pad: int = 0, interleave: bool =
         perm = rng.permutation(m + pad)
         all_obs, all_act, w = all_obs[perm], all_act[perm], w[perm]
         obs, act = all_obs[w > 0], all_act[w > 0]
-    expert = ExpertData(obs=jnp.asarray(all_obs, jnp.float32), actions=jnp.asarray(all_act, jnp.int32),
+    expert = ExpertData(obs=jnp.asarray(all_obs, jnp.float32),
+                        actions=jnp.asarray(all_act, jnp.int32),
                         weights=jnp.asarray(w, jnp.float32))
     return expert, obs, act
 
@@ -120,7 +123,8 @@ def np_gmmil_cost(x, y, bw, w=None):
 def np_features(spec, expert_obs, expert_act, obs, act):
     """Standardised expert features y [M, D] and policy features x [N, D]."""
     mean, std = np_stats(np_raw(spec, expert_obs, expert_act))
-    return (np_raw(spec, expert_obs, expert_act) - mean) / std, (np_raw(spec, obs, act) - mean) / std
+    y = (np_raw(spec, expert_obs, expert_act) - mean) / std
+    return y, (np_raw(spec, obs, act) - mean) / std
 
 
 def median_pairs(a, b=None):
@@ -141,8 +145,8 @@ def jitted(learner):
 def gmmil():
     """Jitted init/reward of GMMIL for cartpole, acrobot and an unshifted ('never') cartpole."""
     never = dataclasses.replace(CARTPOLE, ends_on="never")
-    return {spec.name + ("" if spec.ends_on != "never" else "-never"): jitted(make_gmmil(spec, GMMILConfig()))
-            for spec in (CARTPOLE, ACROBOT, never)}
+    learners = {"cartpole": CARTPOLE, "acrobot": ACROBOT, "cartpole-never": never}
+    return {name: jitted(make_gmmil(spec, GMMILConfig())) for name, spec in learners.items()}
 
 
 KEY = jax.random.PRNGKey(0)
@@ -150,7 +154,7 @@ KEY = jax.random.PRNGKey(0)
 
 def test_gmmil_init_sets_median_heuristic_bandwidths(gmmil):
     init, _, _ = gmmil["cartpole"]
-    expert, e_obs, e_act = random_expert(CARTPOLE, 0, pad=6, interleave=True)
+    expert, e_obs, e_act = random_expert(CARTPOLE, 0, interleave=True)
     first = random_batch(CARTPOLE, 1)
     state = init(KEY, expert, first)
     y, x0 = np_features(CARTPOLE, e_obs, e_act, first.obs, first.action)
@@ -158,15 +162,17 @@ def test_gmmil_init_sets_median_heuristic_bandwidths(gmmil):
     assert rel_err(state.bandwidths[1], median_pairs(y)) <= RTOL  # σ₂: within the expert set
     real = np.asarray(expert.weights) > 0
     assert rel_err(np.asarray(state.expert_x)[real], y) <= RTOL
-    assert rel_err(state.sum_yy, np_kernel(y, y, np.asarray(state.bandwidths, np.float64)).sum()) <= RTOL
+    bw = np.asarray(state.bandwidths, np.float64)
+    assert rel_err(state.sum_yy, np_kernel(y, y, bw).sum()) <= RTOL
 
 
 def _gmmil_case(gmmil, name, spec, weights=None, seed=0):
     init, reward, _ = gmmil[name]
-    expert, e_obs, e_act = random_expert(spec, seed, pad=4)
+    expert, e_obs, e_act = random_expert(spec, seed)
     first, batch = random_batch(spec, seed + 1), random_batch(spec, seed + 2, shift=0.2)
     state = init(KEY, expert, first)
-    r, metrics = reward(state, batch, None if weights is None else jnp.asarray(weights, jnp.float32))
+    w = None if weights is None else jnp.asarray(weights, jnp.float32)
+    r, metrics = reward(state, batch, w)
     y, x = np_features(spec, e_obs, e_act, batch.obs, batch.action)
     cost, mmd2 = np_gmmil_cost(x, y, np.asarray(state.bandwidths, np.float64), weights)
     return np.asarray(r), metrics, cost, mmd2, state, x, y
@@ -186,12 +192,18 @@ def test_gmmil_unshifted_reward_is_minus_witness_over_mmd(gmmil):
 
 
 def test_gmmil_reward_sign_follows_how_the_task_ends(gmmil):
+    """The shift makes the batch extreme 0. Compiled, XLA evaluates −c once for the min and
+    once for the subtraction, in different fusions, so the extreme pair comes out as ±1 ulp
+    (measured −3.7e-9 on cartpole) rather than exactly 0: hence the 1e-6 margin."""
+    eps = 1e-6
     r, _, cost, _, *_ = _gmmil_case(gmmil, "cartpole", CARTPOLE)
-    assert (r >= 0).all() and r.min() == 0.0  # ends on failure: −c − min(−c)
-    np.testing.assert_allclose(r.reshape(-1), cost.max() - cost, atol=RTOL * np.abs(cost).max())
+    scale = np.abs(cost).max()
+    assert abs(r.min()) <= eps * scale  # ends on failure: −c − min(−c) ≥ 0
+    np.testing.assert_allclose(r.reshape(-1), cost.max() - cost, atol=RTOL * scale)
     r, _, cost, _, *_ = _gmmil_case(gmmil, "acrobot", ACROBOT)
-    assert (r <= 0).all() and r.max() == 0.0  # ends on success: −c − max(−c)
-    np.testing.assert_allclose(r.reshape(-1), cost.min() - cost, atol=RTOL * np.abs(cost).max())
+    scale = np.abs(cost).max()
+    assert abs(r.max()) <= eps * scale  # ends on success: −c − max(−c) ≤ 0
+    np.testing.assert_allclose(r.reshape(-1), cost.min() - cost, atol=RTOL * scale)
 
 
 def test_gmmil_mmd2_metric_is_biased_mmd2_of_standardised_features(gmmil):
@@ -204,7 +216,7 @@ def test_gmmil_mmd2_metric_is_biased_mmd2_of_standardised_features(gmmil):
 
 def test_gmmil_unit_importance_weights_equal_no_weights(gmmil):
     init, reward, _ = gmmil["cartpole"]
-    expert, _, _ = random_expert(CARTPOLE, 3, pad=2)
+    expert, _, _ = random_expert(CARTPOLE, 3)
     state = init(KEY, expert, random_batch(CARTPOLE, 4))
     batch = random_batch(CARTPOLE, 5)
     r0, m0 = reward(state, batch)
@@ -216,7 +228,7 @@ def test_gmmil_unit_importance_weights_equal_no_weights(gmmil):
 def test_gmmil_padded_expert_rows_change_nothing(gmmil):
     init, reward, _ = gmmil["cartpole"]
     plain, _, _ = random_expert(CARTPOLE, 6, pad=0)
-    padded, _, _ = random_expert(CARTPOLE, 6, pad=9, interleave=True)  # same real rows
+    padded, _, _ = random_expert(CARTPOLE, 6, interleave=True)  # same real rows
     first, batch = random_batch(CARTPOLE, 7), random_batch(CARTPOLE, 8)
     s0, s1 = init(KEY, plain, first), init(KEY, padded, first)
     np.testing.assert_allclose(s1.bandwidths, s0.bandwidths, rtol=1e-6)
@@ -236,48 +248,53 @@ def test_gmmil_bandwidth_refresh_every_k_updates():
     b1, b2 = random_batch(CARTPOLE, 12, shift=1.0), random_batch(CARTPOLE, 13, shift=-1.0)
     s1, _ = update(state, b1)
     np.testing.assert_array_equal(s1.bandwidths, state.bandwidths)  # iteration 1: kept
-    s2, _ = update(s1, b2)  # iteration 2: σ₁ from the latest batch, σ₂ and Σk(y, y') follow
+    s2, _ = update(s1, b2)  # iteration 2: σ₁ from the latest batch; σ₂ kept, Σk(y, y') redone
     y, x2 = np_features(CARTPOLE, e_obs, e_act, b2.obs, b2.action)
     assert rel_err(s2.bandwidths[0], median_pairs(y, x2)) <= RTOL
     assert float(s2.bandwidths[1]) == float(state.bandwidths[1])
-    assert rel_err(s2.sum_yy, np_kernel(y, y, np.asarray(s2.bandwidths, np.float64)).sum()) <= RTOL
+    bw = np.asarray(s2.bandwidths, np.float64)
+    assert rel_err(s2.sum_yy, np_kernel(y, y, bw).sum()) <= RTOL
 
 
 # ----------------------------------------------------------------------------- GMMIL in the trainer
 
 
-def _mean(metrics, name):
+def _stack_chunks(metrics, name):
     return np.concatenate([np.asarray(m[name]) for m in metrics], axis=1)
 
 
+def imitation_config(algo: str, **changes):
+    """Two seeds imitating the shipped cartpole expert (10 demos, every 10th pair: M = 200)
+    with 8 × 200 steps a batch. Both trainer tests share these sizes, so the second one's
+    ``init`` program (rollout + cost init) comes from the compilation cache."""
+    return preset("cartpole", algo=algo, num_trajs=10, num_envs=8, rollout_length=200,
+                  eval_episodes=4, num_seeds=2, policy_hidden=(32,), value_hidden=(32,),
+                  **changes)
+
+
 def test_gmmil_mmd2_falls_while_imitating_cartpole():
-    """Three seeds imitate the shipped cartpole expert (10 demos, every 10th pair: M = 200)
-    for 30 iterations of 8 × 200 steps. Measured: MMD² ≈ 0.10–0.13 at the first
-    iterations (random policy), 0.02–0.05 over the last five (returns near 200)."""
-    config = preset("cartpole", algo="gmmil", num_trajs=10, num_envs=8, rollout_length=200,
-                    iterations=30, chunk_size=10, eval_episodes=4, num_seeds=3,
-                    policy_hidden=(32,), value_hidden=(32,))
+    """30 iterations. Measured (seeds 0, 1): MMD² ≈ 0.08 and 0.10 over the first three
+    iterations (near-random policy), 0.030 and 0.030 over the last five (returns near 200)."""
+    config = imitation_config("gmmil", iterations=30, chunk_size=10)
     trainer = Trainer(config)
     state = trainer.init(seed_keys(config), expert_data_for(config))
     metrics = []
     for _ in range(3):
         state, m = trainer.chunk(state)
         metrics.append(jax.tree.map(np.asarray, m))
-    mmd2 = _mean(metrics, "mmd2")  # [seeds, iterations]
-    assert mmd2.shape == (3, 30) and np.isfinite(mmd2).all()
+    mmd2 = _stack_chunks(metrics, "mmd2")  # [seeds, iterations]
+    assert mmd2.shape == (2, 30) and np.isfinite(mmd2).all()
     first, last = mmd2[:, :3].mean(), mmd2[:, -5:].mean()
     assert last < 0.6 * first, (first, last)
     assert (mmd2[:, -5:].mean(axis=1) < mmd2[:, :3].mean(axis=1)).all()
-    assert np.nanmean(_mean(metrics, "train_return")[:, -5:]) > 150  # and it imitates
+    assert np.nanmean(_stack_chunks(metrics, "train_return")[:, -5:]) > 150  # and it imitates
 
 
 def test_gmmil_is_weights_are_one_at_the_first_update_only():
     """GMMIL-IS: 5 TRPO updates per batch. The trainer logs the importance weights of the
     first update; a spy around the cost records those the cost receives at the last one
-    (non-``mmd2`` cost metrics are logged from the last update)."""
-    config = preset("cartpole", algo="gmmil-is", num_trajs=2, num_envs=8, rollout_length=32,
-                    iterations=2, chunk_size=2, eval_episodes=4, policy_hidden=(16,),
-                    value_hidden=(16,), value={"minibatches": 2, "epochs": 1})
+    (cost metrics other than ``mmd2`` are logged from the last update)."""
+    config = imitation_config("gmmil-is", iterations=1, chunk_size=1)
     assert config.updates_per_batch == 5
     inner = make_gmmil(CARTPOLE, config.gmmil)
 
@@ -289,6 +306,7 @@ def test_gmmil_is_weights_are_one_at_the_first_update_only():
     state = trainer.init(seed_keys(config), expert_data_for(config))
     _, m = trainer.chunk(state)
     m = jax.tree.map(np.asarray, m)
+    assert m["is_weight_max"].shape == (2, 1)  # [seeds, iterations]
     np.testing.assert_allclose(m["is_weight_max"], 1.0, atol=1e-4)
     np.testing.assert_allclose(m["is_weight_min"], 1.0, atol=1e-4)
     assert (m["accepted"] > 0).all()  # the policy did move between updates
@@ -305,7 +323,8 @@ def np_logits(params, x):
     names = sorted(layers, key=lambda s: int(s.split("_")[1]))
     h = np.asarray(x, np.float64)
     for i, name in enumerate(names):
-        h = h @ np.asarray(layers[name]["kernel"], np.float64) + np.asarray(layers[name]["bias"], np.float64)
+        kernel, bias = (np.asarray(layers[name][k], np.float64) for k in ("kernel", "bias"))
+        h = h @ kernel + bias
         if i < len(names) - 1:
             h = np.tanh(h)
     return h[:, 0]
@@ -320,12 +339,15 @@ GAIL_CFG = GAILConfig(lr=0.01, hidden=(32, 32))
 
 @pytest.fixture(scope="module")
 def gail():
-    return {spec.name: jitted(make_gail(spec, GAIL_CFG)) for spec in (CARTPOLE, ACROBOT)}
+    """Jitted GAIL for cartpole, and acrobot's init and reward (its update is the same code)."""
+    cartpole, acrobot = make_gail(CARTPOLE, GAIL_CFG), make_gail(ACROBOT, GAIL_CFG)
+    return dict(cartpole=jitted(cartpole),
+                acrobot=(jax.jit(acrobot.init), jax.jit(acrobot.reward), None))
 
 
 def test_gail_discriminator_loss_falls_and_accuracy_rises(gail):
     init, _, update = gail["cartpole"]
-    expert, _, _ = random_expert(CARTPOLE, 20, m=40, pad=5)
+    expert, _, _ = random_expert(CARTPOLE, 20)
     batch = random_batch(CARTPOLE, 21, shift=1.0)  # separable from the expert's N(0, 1)
     state = init(KEY, expert, batch)
     losses, accs = [], []
@@ -340,38 +362,38 @@ def test_gail_discriminator_loss_falls_and_accuracy_rises(gail):
 
 
 def test_gail_reward_is_softplus_logit_or_log_d(gail):
-    for spec, sign in ((CARTPOLE, 1), (ACROBOT, -1)):
+    for spec in (CARTPOLE, ACROBOT):
         init, reward, update = gail[spec.name]
-        expert, e_obs, e_act = random_expert(spec, 30, pad=3)
+        expert, e_obs, e_act = random_expert(spec, 30)
         batch = random_batch(spec, 31)
         state = init(KEY, expert, batch)
-        state, _ = update(state, batch)  # move off the initial parameters
+        if update is not None:
+            state, _ = update(state, batch)  # off the initial parameters too
         r, _ = reward(state, batch)
         assert r.shape == (T, B)
+        r = np.asarray(r).reshape(-1)
         _, x = np_features(spec, e_obs, e_act, batch.obs, batch.action)
         ell = np_logits(state.params, x)
-        if sign > 0:  # ends on failure: −log(1 − D) = softplus(ℓ) ≥ 0
-            ref = softplus(ell)
-            assert (np.asarray(r) >= 0).all()
-        else:  # ends on success: log D = −softplus(−ℓ) ≤ 0
-            ref = -softplus(-ell)
-            assert (np.asarray(r) <= 0).all()
-            np.testing.assert_allclose(np.asarray(r).reshape(-1), np.log(1 / (1 + np.exp(-ell))),
-                                       rtol=1e-4, atol=1e-6)
-        assert rel_err(np.asarray(r).reshape(-1), ref) <= RTOL
+        if spec.ends_on == "failure":  # −log(1 − D) = softplus(ℓ) ≥ 0
+            assert rel_err(r, softplus(ell)) <= RTOL
+            assert (r >= 0).all()
+        else:  # ends on success: log D = log σ(ℓ) = −softplus(−ℓ) ≤ 0
+            assert rel_err(r, np.log(1 / (1 + np.exp(-ell)))) <= RTOL
+            assert (r <= 0).all()
 
 
 def test_gail_resamples_as_many_expert_rows_as_policy_rows(gail):
     """Two real expert rows A, B (far apart) plus padding. The expert half of the loss is
     then ½ (f s_A + (1 − f) s_B), s = softplus(−ℓ): solving the logged loss for the share f
-    of A must give a multiple of 1/N (N = 30 policy rows drawn), never a padding row, and
-    f ≈ ½ on average (the two real rows weigh the same)."""
+    of A must give a multiple of 1/N (N = 30 rows drawn, as many as the policy batch; M = 27
+    rows or the 2 real ones would give other fractions), never a padding row, and f ≈ ½ on
+    average (the two real rows weigh the same)."""
     init, _, update = gail["cartpole"]
     obs = np.array([[2.0, 1.0, -1.0, 0.5], [-2.0, -1.0, 1.0, -0.5]])
-    garbage = np.full((3, 4), 77.0)
+    garbage = np.full((25, 4), 77.0)  # 27 rows in all, as elsewhere
     expert = ExpertData(obs=jnp.asarray(np.concatenate([obs, garbage]), jnp.float32),
-                        actions=jnp.asarray([0, 1, 1, 0, 1], jnp.int32),
-                        weights=jnp.asarray([1, 1, 0, 0, 0], jnp.float32))
+                        actions=jnp.asarray([0, 1] + [1] * 25, jnp.int32),
+                        weights=jnp.asarray([1, 1] + [0] * 25, jnp.float32))
     batch = random_batch(CARTPOLE, 40)
     n = T * B
     state = init(KEY, expert, batch)
@@ -386,6 +408,7 @@ def test_gail_resamples_as_many_expert_rows_as_policy_rows(gail):
         assert abs(f * n - round(f * n)) < 0.02, f * n
         assert -1e-3 <= f <= 1 + 1e-3
         shares.append(f)
+    assert len({round(f * n) for f in shares}) > 1  # drawn afresh, not each real row once
     assert abs(np.mean(shares) - 0.5) < 4 * 0.5 / np.sqrt(n * len(shares))
 
 
@@ -409,11 +432,16 @@ def np_linear_raw_reward(spec, e_obs, e_act, batch, kind):
     return phi @ (gap / np.linalg.norm(gap)), gap
 
 
+@functools.cache
+def linear_learner(spec, kind):
+    return jitted(make_linear(spec, kind))
+
+
 @pytest.mark.parametrize("kind", ["fem", "gtal"])
 @pytest.mark.parametrize("spec", [CARTPOLE, ACROBOT], ids=lambda s: s.name)
 def test_linear_reward_matches_numpy_with_running_shift(kind, spec):
-    init, reward, update = jitted(make_linear(spec, kind))
-    expert, e_obs, e_act = random_expert(spec, 50, pad=4, interleave=True)
+    init, reward, update = linear_learner(spec, kind)
+    expert, e_obs, e_act = random_expert(spec, 50, interleave=True)
     b1, b2 = random_batch(spec, 51, shift=0.8), random_batch(spec, 52, shift=-0.3, scale=2.0)
     state = init(KEY, expert, b1)
     failure = spec.ends_on == "failure"
@@ -432,12 +460,13 @@ def test_linear_reward_matches_numpy_with_running_shift(kind, spec):
     shift = extreme([extreme(r1_raw), extreme(r2_raw)])
     scale = np.abs(r2_raw).max()
     np.testing.assert_allclose(np.asarray(r2).reshape(-1), r2_raw - shift, atol=RTOL * scale)
-    for r in (np.asarray(r1), np.asarray(r2)):  # the sign constraint
-        assert (r >= 0).all() if failure else (r <= 0).all()
+    # the sign constraint (up to the ulp of recomputing r for the extreme, see GMMIL's test)
+    for r in (np.asarray(r1), np.asarray(r2)):
+        assert (r >= -1e-6 * scale).all() if failure else (r <= 1e-6 * scale).all()
 
 
 def test_gtal_puts_all_weight_on_the_largest_gap_coordinate():
-    init, reward, _ = jitted(make_linear(CARTPOLE, "gtal"))
+    init, reward, _ = linear_learner(CARTPOLE, "gtal")
     expert, e_obs, e_act = random_expert(CARTPOLE, 60)
     batch = random_batch(CARTPOLE, 61, shift=1.5)
     state = init(KEY, expert, batch)

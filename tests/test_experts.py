@@ -1,6 +1,5 @@
 """The shipped experts: they load, score what their record says, and their demos fit."""
 
-import jax
 import numpy as np
 import pytest
 

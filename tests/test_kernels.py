@@ -5,8 +5,9 @@
   the tolerance is a relative error of 1e-4 (max |error| / max |reference|).
 * Blockwise evaluation (block sizes 7 and 16, N, M, L not multiples of them) against
   one block holding everything.
-* Sharded against unsharded, in a subprocess that sees 4 CPU devices (XLA's device
-  count must be fixed before jax starts, so it cannot be done in this process).
+* Sharded against unsharded: the sharded values come from a subprocess that sees 4 CPU
+  devices (XLA's device count must be fixed before jax starts, so not this process), the
+  unsharded ones from this process.
 * Properties: MMD²_b(X, X) = 0; MMD²_u is unbiased (mean over 200 small draws ≈ 0 for
   p = q, ≈ the population value for p ≠ q, in standard errors) while MMD²_b is not;
   random Fourier features converge to the exact witness.
@@ -29,6 +30,13 @@ from gmmil_jax import kernels
 
 RTOL = 1e-4
 BW = np.array([0.8, 3.0])  # two bandwidths, of the order of the squared distances below
+
+# Jitted once per module (static sizes closed over), so repeated shapes compile once; the
+# eager calls would retrace the inner lax.map/scan on every call.
+kernel_sums = jax.jit(kernels.kernel_sums, static_argnames=("block_size", "precision"))
+witness = jax.jit(kernels.witness, static_argnames=("block_size", "mesh", "precision"))
+mmd2 = jax.jit(kernels.mmd2, static_argnames=("unbiased", "block_size", "mesh", "precision"))
+median_sq_distance = jax.jit(kernels.median_sq_distance, static_argnames=("max_samples",))
 
 
 def rel_err(got, ref) -> float:
@@ -76,14 +84,21 @@ def gaussian_pair_mmd2(mu, s2, dim, bw):
 
 @pytest.fixture(scope="module")
 def data():
-    """x [53, 3] (policy), y [41, 3] (expert, shifted), z [37, 3]; none a multiple of 7 or 16."""
+    """x [53, 3] (policy), y [41, 3] (expert, shifted), z [37, 3]; none a multiple of 7 or 16.
+
+    ``y_pad [50, 3]``: y and 9 rows of far-away garbage, ``mask [50]`` 1 on the rows of y.
+    """
     rng = np.random.default_rng(0)
-    return dict(
+    d = dict(
         x=rng.normal(size=(53, 3)),
         y=rng.normal(size=(41, 3)) * 1.2 + 0.4,
         z=rng.normal(size=(37, 3)) * 1.5,
         wx=rng.uniform(0.2, 2.0, size=53),
+        z3=rng.normal(size=(3, 3)),
     )
+    d["y_pad"] = np.concatenate([d["y"], rng.normal(size=(9, 3)) * 50.0])
+    d["mask"] = np.concatenate([np.ones(41), np.zeros(9)])
+    return d
 
 
 # ----------------------------------------------------------------------------- float64 references
@@ -103,41 +118,39 @@ def test_sq_distances_are_clipped_at_zero():
     assert np.all(np.asarray(kernels.sq_distances(a, a)) >= 0.0)
 
 
-@pytest.mark.parametrize("block_size", [7, 16, 4096])
+@pytest.mark.parametrize("block_size", [7, 4096])
 def test_kernel_sums_weighted_matches_numpy(data, block_size):
-    got = kernels.kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), f32(data["wx"]),
-                              block_size=block_size)
+    got = kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), f32(data["wx"]),
+                      block_size=block_size)
     ref = np_kernel(data["z"], data["x"], BW) @ data["wx"]
     assert got.shape == (37,)
     assert rel_err(got, ref) <= RTOL
-    unweighted = kernels.kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), block_size=block_size)
+    unweighted = kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), block_size=block_size)
     assert rel_err(unweighted, np_kernel(data["z"], data["x"], BW).sum(1)) <= RTOL
 
 
-@pytest.mark.parametrize("block_size", [7, 16, 4096])
+@pytest.mark.parametrize("block_size", [7, 4096])
 def test_witness_with_weights_and_padding_matches_numpy(data, block_size):
     x, y, z, wx = data["x"], data["y"], data["z"], data["wx"]
     # 9 padded expert rows of garbage, masked by y_weights: M is the number of real rows
-    garbage = np.random.default_rng(1).normal(size=(9, 3)) * 50.0
-    y_pad = np.concatenate([y, garbage])
-    mask = np.concatenate([np.ones(len(y)), np.zeros(9)])
+    y_pad, mask = data["y_pad"], data["mask"]
     ref = np_witness(z, x, y, BW, wx)
-    got = kernels.witness(f32(z), f32(x), f32(y_pad), f32(BW), f32(wx), f32(mask),
-                          block_size=block_size)
+    got = witness(f32(z), f32(x), f32(y_pad), f32(BW), f32(wx), f32(mask),
+                  block_size=block_size)
     assert got.shape == (37,)
     assert rel_err(got, ref) <= RTOL
     # the same without padding, and the unweighted witness
-    got = kernels.witness(f32(z), f32(x), f32(y), f32(BW), f32(wx), block_size=block_size)
+    got = witness(f32(z), f32(x), f32(y), f32(BW), f32(wx), block_size=block_size)
     assert rel_err(got, ref) <= RTOL
-    got = kernels.witness(f32(z), f32(x), f32(y), f32(BW), block_size=block_size)
+    got = witness(f32(z), f32(x), f32(y), f32(BW), block_size=block_size)
     assert rel_err(got, np_witness(z, x, y, BW)) <= RTOL
 
 
-@pytest.mark.parametrize("block_size", [7, 16, 4096])
+@pytest.mark.parametrize("block_size", [7, 4096])
 @pytest.mark.parametrize("unbiased", [False, True])
 def test_mmd2_matches_numpy(data, block_size, unbiased):
-    got = kernels.mmd2(f32(data["x"]), f32(data["y"]), f32(BW), unbiased=unbiased,
-                       block_size=block_size)
+    got = mmd2(f32(data["x"]), f32(data["y"]), f32(BW), unbiased=unbiased,
+               block_size=block_size)
     assert got.shape == ()
     assert rel_err(got, np_mmd2(data["x"], data["y"], BW, unbiased)) <= RTOL
 
@@ -149,7 +162,7 @@ def test_mmd2_from_sums_equals_mmd2(data):
     assert rel_err(got, np_mmd2(x, y, BW)) <= RTOL
 
 
-# ----------------------------------------------------------------------------- blockwise = unblocked
+# ------------------------------------------------------------------------ blockwise = unblocked
 
 
 @pytest.mark.parametrize("block_size", [7, 16])
@@ -158,14 +171,14 @@ def test_blockwise_equals_one_block(data, block_size):
     big = 4096  # ≥ every N, M, L here: a single block
     tight = 1e-5  # the same float32 sums in a different order
     pairs = [
-        (kernels.kernel_sums(z, x, f32(BW), wx, block_size=block_size),
-         kernels.kernel_sums(z, x, f32(BW), wx, block_size=big)),
-        (kernels.witness(z, x, y, f32(BW), wx, block_size=block_size),
-         kernels.witness(z, x, y, f32(BW), wx, block_size=big)),
-        (kernels.mmd2(x, y, f32(BW), block_size=block_size),
-         kernels.mmd2(x, y, f32(BW), block_size=big)),
-        (kernels.mmd2(x, y, f32(BW), unbiased=True, block_size=block_size),
-         kernels.mmd2(x, y, f32(BW), unbiased=True, block_size=big)),
+        (kernel_sums(z, x, f32(BW), wx, block_size=block_size),
+         kernel_sums(z, x, f32(BW), wx, block_size=big)),
+        (witness(z, x, y, f32(BW), wx, block_size=block_size),
+         witness(z, x, y, f32(BW), wx, block_size=big)),
+        (mmd2(x, y, f32(BW), block_size=block_size),
+         mmd2(x, y, f32(BW), block_size=big)),
+        (mmd2(x, y, f32(BW), unbiased=True, block_size=block_size),
+         mmd2(x, y, f32(BW), unbiased=True, block_size=big)),
     ]
     for blocked, whole in pairs:
         assert rel_err(blocked, whole) <= tight
@@ -176,10 +189,10 @@ def test_blockwise_equals_one_block(data, block_size):
 
 def test_biased_mmd2_of_a_set_with_itself_is_zero(data):
     for block_size in (7, 4096):
-        v = kernels.mmd2(f32(data["x"]), f32(data["x"]), f32(BW), block_size=block_size)
+        v = mmd2(f32(data["x"]), f32(data["x"]), f32(BW), block_size=block_size)
         assert abs(float(v)) <= 1e-6
     # and it is clearly positive between different sets
-    assert float(kernels.mmd2(f32(data["x"]), f32(data["y"]), f32(BW))) > 1e-2
+    assert float(mmd2(f32(data["x"]), f32(data["y"]), f32(BW))) > 1e-2
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +205,7 @@ def draws_mmd2():
         kx, ky = jax.random.split(key)
         x = jax.random.normal(kx, (n, dim))
         y = jax.random.normal(ky, (m, dim)) + shift
-        return (kernels.mmd2(x, y, f32(BW)), kernels.mmd2(x, y, f32(BW), unbiased=True))
+        return (mmd2(x, y, f32(BW)), mmd2(x, y, f32(BW), unbiased=True))
 
     run = jax.jit(jax.vmap(both, in_axes=(0, None)))
     keys = jax.random.split(jax.random.PRNGKey(42), reps)
@@ -214,7 +227,7 @@ def test_unbiased_mmd2_mean_matches_population_value(draws_mmd2):
     # population value: closed form, and an estimate from 3000 + 3000 samples that agrees
     population = gaussian_pair_mmd2(mu, 1.0, 2, BW)
     rng = np.random.default_rng(3)
-    big = kernels.mmd2(f32(rng.normal(size=(3000, 2))), f32(rng.normal(size=(3000, 2)) + mu),
+    big = mmd2(f32(rng.normal(size=(3000, 2))), f32(rng.normal(size=(3000, 2)) + mu),
                        f32(BW), unbiased=True)
     assert abs(float(big) - population) < 0.05 * population
     biased, unbiased = draws_mmd2(mu)
@@ -236,8 +249,8 @@ def np_median_pairs(x, y=None):
 
 def test_median_sq_distance_matches_numpy(data):
     x, y = data["x"], data["y"]
-    assert rel_err(kernels.median_sq_distance(f32(x), f32(y)), np_median_pairs(x, y)) <= RTOL
-    assert rel_err(kernels.median_sq_distance(f32(x)), np_median_pairs(x)) <= RTOL
+    assert rel_err(median_sq_distance(f32(x), f32(y)), np_median_pairs(x, y)) <= RTOL
+    assert rel_err(median_sq_distance(f32(x)), np_median_pairs(x)) <= RTOL
 
 
 def test_median_sq_distance_leaves_out_rows_of_weight_zero(data):
@@ -247,34 +260,35 @@ def test_median_sq_distance_leaves_out_rows_of_weight_zero(data):
     yg = np.concatenate([y, rng.normal(size=(4, 3)) * 100.0])
     wx = np.concatenate([np.ones(len(x)), np.zeros(7)])
     wy = np.concatenate([np.ones(len(y)), np.zeros(4)])
-    got = kernels.median_sq_distance(f32(xg), f32(yg), x_weights=f32(wx), y_weights=f32(wy))
+    got = median_sq_distance(f32(xg), f32(yg), x_weights=f32(wx), y_weights=f32(wy))
     assert rel_err(got, np_median_pairs(x, y)) <= RTOL
-    got = kernels.median_sq_distance(f32(xg), x_weights=f32(wx))
+    got = median_sq_distance(f32(xg), x_weights=f32(wx))
     assert rel_err(got, np_median_pairs(x)) <= RTOL
     # interleaved padding too (the mask is per row, not a suffix)
     perm = rng.permutation(len(xg))
-    got = kernels.median_sq_distance(f32(xg[perm]), x_weights=f32(wx[perm]))
+    got = median_sq_distance(f32(xg[perm]), x_weights=f32(wx[perm]))
     assert rel_err(got, np_median_pairs(x)) <= RTOL
 
 
 def test_median_sq_distance_subsampled_is_a_reasonable_estimate():
-    """3000 × 2500 rows subsampled to 512 each: the estimate lies between the 45th and 55th
-    percentiles of all 7.5M distances (over 30 keys, 256 rows already stay within
-    0.46–0.54; 512 rows halve the spread), and the padding stays out."""
+    """1500 × 1200 rows subsampled to 400 each: the estimate lies between the 44th and 56th
+    percentiles of all 1.8M distances (measured over 30 keys, 256 of 3000 rows stay
+    within the 46th–54th), and the padding stays out."""
     rng = np.random.default_rng(7)
-    x, y = rng.normal(size=(3000, 3)), rng.normal(size=(2500, 3)) + 0.5
-    d_xy = np.sum((x[:, None] - y[None]) ** 2, -1).ravel()
-    d_xx = np.sum((x[:, None] - x[None]) ** 2, -1)[np.triu_indices(3000, 1)]
-    band = lambda d: np.quantile(d, [0.45, 0.55])  # noqa: E731
-    wx = (rng.uniform(size=3000) > 0.1).astype(np.float32)  # ~10% padding rows ...
+    x, y = rng.normal(size=(1500, 3)), rng.normal(size=(1200, 3)) + 0.5
+    sq = lambda a, b: (a * a).sum(1)[:, None] + (b * b).sum(1)[None] - 2 * a @ b.T  # noqa: E731
+    d_xy = sq(x, y).ravel()
+    d_xx = sq(x, x)[np.triu_indices(1500, 1)]
+    band = lambda d: np.quantile(d, [0.44, 0.56])  # noqa: E731
+    wx = (rng.uniform(size=1500) > 0.1).astype(np.float32)  # ~10% padding rows ...
     xg = np.where(wx[:, None] > 0, x, 1e3)  # ... holding far-away garbage
 
-    med = jax.jit(lambda k, a, b, w: kernels.median_sq_distance(a, b, k, 512, x_weights=w))
-    med_self = jax.jit(lambda k, a: kernels.median_sq_distance(a, None, k, 512))
+    med = jax.jit(lambda k, a, b, w: median_sq_distance(a, b, k, 400, x_weights=w))
+    med_self = jax.jit(lambda k, a: median_sq_distance(a, None, k, 400))
     lo_xy, hi_xy = band(d_xy)
     lo_xx, hi_xx = band(d_xx)
-    lo_w, hi_w = band(np.sum((x[wx > 0][:, None] - y[None]) ** 2, -1).ravel())
-    ones = f32(np.ones(3000))
+    lo_w, hi_w = band(sq(x[wx > 0], y).ravel())
+    ones = f32(np.ones(1500))
     values = []
     for seed in range(3):
         key = jax.random.PRNGKey(seed)
@@ -286,7 +300,7 @@ def test_median_sq_distance_subsampled_is_a_reasonable_estimate():
     assert len(set(values)) > 1  # the key chooses the subsample
     assert float(med(jax.random.PRNGKey(0), f32(x), f32(y), ones)) == values[0]
     with pytest.raises(ValueError, match="pass a key"):
-        kernels.median_sq_distance(f32(x), f32(y), None, 512)
+        kernels.median_sq_distance(f32(x), f32(y), None, 400)
 
 
 # ----------------------------------------------------------------------------- random features
@@ -295,96 +309,112 @@ def test_median_sq_distance_subsampled_is_a_reasonable_estimate():
 def test_rff_witness_approaches_exact_witness():
     """Monte-Carlo error ∝ sqrt(K/F). Measured max |error| over 200 queries (10 keys):
     F = 64: 0.05–0.14; F = 4096: 0.007–0.017, against a witness of max |f| ≈ 0.34. The
-    bound 0.05 for F = 4096 leaves ~3× headroom and is still 7× below the witness scale."""
+    bound 0.05 for F = 4096 leaves ~3× headroom and is still 7× below the witness scale.
+    The kernel itself, φ(a)ᵀφ(b) ≈ k(a, b) on 40 × 40 pairs: max error 0.048–0.068 over
+    10 keys (entrywise std ≈ 0.011 ≈ sqrt(K/(2F))), bound 0.1."""
     rng = np.random.default_rng(11)
     z, x = f32(rng.normal(size=(200, 3))), f32(rng.normal(size=(300, 3)))
     y = f32(rng.normal(size=(250, 3)) * 1.3 + 0.3)
     bw = f32([2.0, 8.0])
-    exact = np.asarray(kernels.witness(z, x, y, bw))
+    exact = np.asarray(witness(z, x, y, bw))
     assert np.abs(exact).max() > 0.2
-    for seed in range(3):
-        key = jax.random.PRNGKey(seed)
-        errors = {}
+    kernel_40 = np_kernel(np.asarray(z[:40]), np.asarray(z[:40]), np.asarray(bw))
+
+    @jax.jit
+    def errors(key):
+        """max |rff − exact| of the witness with 64 and 4096 features, and of the kernel."""
+        out = []
         for f in (64, 4096):
             params = kernels.rff_params(key, 3, bw, f)
             assert params["omega"].shape == (2, 3, f)
             assert kernels.rff_features(x, params).shape == (300, 2 * f)
-            approx = np.asarray(kernels.rff_witness(z, x, y, params))
-            errors[f] = np.abs(approx - exact).max()
-        assert errors[4096] < errors[64]
-        assert errors[4096] < 0.05
+            out.append(jnp.max(jnp.abs(kernels.rff_witness(z, x, y, params) - exact)))
+        phi = kernels.rff_features(z[:40], params)
+        out.append(jnp.max(jnp.abs(phi @ phi.T - kernel_40)))
+        return jnp.stack(out)
 
-
-def test_rff_features_approximate_the_kernel():
-    rng = np.random.default_rng(12)
-    a = rng.normal(size=(40, 3))
-    params = kernels.rff_params(jax.random.PRNGKey(0), 3, f32(BW), 8192)
-    phi = np.asarray(kernels.rff_features(f32(a), params), np.float64)
-    # entrywise Monte-Carlo error ~ sqrt(K/F) ≈ 0.016; 0.08 is 5 of those
-    assert np.abs(phi @ phi.T - np_kernel(a, a, BW)).max() < 0.08
+    for seed in range(3):
+        err_64, err_4096, err_kernel = np.asarray(errors(jax.random.PRNGKey(seed)))
+        assert err_4096 < err_64
+        assert err_4096 < 0.05
+        assert err_kernel < 0.1
 
 
 # ----------------------------------------------------------------------------- sharded = unsharded
 
 _SHARDED_SCRIPT = textwrap.dedent(
     """
-    import json
+    import json, sys
     import jax, jax.numpy as jnp, numpy as np
     from gmmil_jax import kernels
 
     mesh = jax.sharding.Mesh(np.array(jax.devices()), ("data",))
-    rng = np.random.default_rng(0)
-    f32 = lambda a: jnp.asarray(a, jnp.float32)
-    x, y = f32(rng.normal(size=(53, 3))), f32(rng.normal(size=(41, 3)) + 0.4)
-    wx = f32(rng.uniform(0.2, 2.0, 53))
-    wy = f32(np.r_[np.ones(35), np.zeros(6)])
-    bw = f32([0.8, 3.0])
+    d = {k: jnp.asarray(v) for k, v in np.load(sys.argv[1]).items()}
 
-    def rel(a, b):
-        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-        return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+    @jax.jit
+    def sharded(x, y, y_pad, mask, wx, z, z3, bw):
+        # everything in one program, so it compiles once
+        kw = dict(x_weights=wx, y_weights=mask, mesh=mesh)
+        return dict(
+            witness_z_7=kernels.witness(z, x, y_pad, bw, block_size=7, **kw),
+            witness_z3_7=kernels.witness(z3, x, y_pad, bw, block_size=7, **kw),
+            witness_z_4096=kernels.witness(z, x, y_pad, bw, block_size=4096, **kw),
+            mmd2_biased=kernels.mmd2(x, y, bw, block_size=7, mesh=mesh),
+            mmd2_unbiased=kernels.mmd2(x, y, bw, unbiased=True, block_size=7, mesh=mesh),
+        )
 
-    witness = jax.jit(kernels.witness, static_argnames=("block_size", "mesh"))
-    mmd2 = jax.jit(kernels.mmd2, static_argnames=("unbiased", "block_size", "mesh"))
-    out = dict(devices=len(jax.devices()), mesh_size=mesh.size, witness={}, mmd2={})
-    # L not divisible by 4, divisible, fewer rows than devices; blocks of 7 and one block
-    for L, bs in ((37, 7), (40, 7), (3, 7), (37, 2048)):
-        z = f32(rng.normal(size=(L, 3)))
-        ref = witness(z, x, y, bw, wx, wy, block_size=bs)
-        got = witness(z, x, y, bw, wx, wy, block_size=bs, mesh=mesh)
-        out["witness"][f"L={L},block={bs}"] = [rel(got, ref), list(got.shape)]
-    # MMD² is a difference of three kernel means of order 1: float32 reordering moves it
-    # by a few ulps of those, so its error is measured against their size
-    for n, unbiased in ((53, False), (53, True), (40, False)):
-        ref = mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16)
-        got = mmd2(x[:n], y, bw, unbiased=unbiased, block_size=16, mesh=mesh)
-        k = lambda a, b: float(jnp.mean(kernels.gaussian_kernel(a, b, bw)))
-        scale = k(x[:n], x[:n]) + k(y, y) + 2 * k(x[:n], y)
-        out["mmd2"][f"N={n},unbiased={unbiased}"] = [
-            rel(got, ref), abs(float(got) - float(ref)) / scale, float(ref)]
-    print("RESULT " + json.dumps(out))
+    out = sharded(**d)
+    print("RESULT " + json.dumps(dict(
+        devices=len(jax.devices()), mesh_size=mesh.size,
+        values={k: np.asarray(v, np.float64).tolist() for k, v in out.items()})))
     """
 )
 
 
-def test_sharded_equals_unsharded_on_four_cpu_devices():
+def test_sharded_equals_unsharded_on_four_cpu_devices(data, tmp_path):
+    """The query rows split over 4 CPU devices: L = 37 and N = 53 not divisible by 4, L = 3
+    fewer rows than devices. The unsharded values are computed here, on one device."""
+    names = ("x", "y", "y_pad", "mask", "wx", "z", "z3")
+    arrays = {k: np.asarray(data[k], np.float32) for k in names}
+    arrays["bw"] = np.asarray(BW, np.float32)
+    np.savez(tmp_path / "data.npz", **arrays)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+    flags = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    env["XLA_FLAGS"] = flags.strip()
     cache = jax.config.jax_compilation_cache_dir  # share the session's compile cache (conftest)
     if cache:
         env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                    JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT], env=env, capture_output=True,
-                          text=True, timeout=240)
+    proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT, str(tmp_path / "data.npz")],
+                          env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     out = json.loads(line[len("RESULT "):])
     assert out["devices"] == 4 and out["mesh_size"] == 4
-    assert len(out["witness"]) == 4 and len(out["mmd2"]) == 3
-    for name, (err, shape) in out["witness"].items():
-        assert err <= 1e-6, name
-        assert shape == [int(name.split(",")[0][2:])], name
-    for name, (err, err_of_scale, value) in out["mmd2"].items():
-        assert value > 0.02, name
-        assert err <= 1e-5, name  # relative to the value itself: 1.5e-6 to 3e-6 measured
-        assert err_of_scale <= 1e-6, name
+    got = {k: np.asarray(v) for k, v in out["values"].items()}
+
+    a = {k: f32(v) for k, v in arrays.items()}
+    w = dict(x_weights=a["wx"], y_weights=a["mask"])
+    ref = dict(
+        witness_z_7=witness(a["z"], a["x"], a["y_pad"], a["bw"], block_size=7, **w),
+        witness_z3_7=witness(a["z3"], a["x"], a["y_pad"], a["bw"], block_size=7, **w),
+        witness_z_4096=witness(a["z"], a["x"], a["y_pad"], a["bw"], block_size=4096, **w),
+        mmd2_biased=mmd2(a["x"], a["y"], a["bw"], block_size=7),
+        mmd2_unbiased=mmd2(a["x"], a["y"], a["bw"], unbiased=True, block_size=7),
+    )
+    assert set(got) == set(ref)
+    for name in ref:
+        assert got[name].shape == ref[name].shape, name
+    for name in ("witness_z_7", "witness_z3_7", "witness_z_4096"):
+        assert rel_err(got[name], ref[name]) <= 1e-6, name
+    # MMD² (0.14 and 0.06 here) is a difference of kernel means of order 1 (their sum is
+    # `scale`), so float32 reordering moves it by a few ulps of those, more relative to the
+    # value itself: measured 4e-7 and 8e-7 of the value (1.5e-6–3e-6 on other data), 5e-8
+    # of `scale`
+    scale = sum(float(np.mean(np_kernel(p, q, BW))) * c
+                for p, q, c in ((data["x"], data["x"], 1), (data["y"], data["y"], 1),
+                                (data["x"], data["y"], 2)))
+    for name in ("mmd2_biased", "mmd2_unbiased"):
+        assert float(ref[name]) > 0.02, name
+        assert rel_err(got[name], ref[name]) <= 1e-5, name
+        assert abs(float(got[name]) - float(ref[name])) <= 1e-6 * scale, name

@@ -42,8 +42,10 @@ def sign_shift(reward: jax.Array, ends_on: str) -> jax.Array:
     ≥ 0 on tasks that end on failure (r − min r), ≤ 0 on tasks that end on success
     (r − max r), unchanged on tasks that never end early.
     """
+    # The clamp makes the sign exact: XLA may recompute r for the min and the
+    # subtraction with an ulp of difference.
     if ends_on == "failure":
-        return reward - jnp.min(reward)
+        return jnp.maximum(reward - jnp.min(reward), 0.0)
     if ends_on == "success":
-        return reward - jnp.max(reward)
+        return jnp.minimum(reward - jnp.max(reward), 0.0)
     return reward

@@ -74,7 +74,12 @@ def make_linear(spec: TaskSpec, kind: str) -> CostLearner:
     def reward(state, batch, weights=None):
         del weights
         r, gap = raw_reward(state, batch)
-        return r - running_shift(state, r), dict(feature_gap=gap)
+        shifted = r - running_shift(state, r)
+        if spec.ends_on == "failure":
+            shifted = jnp.maximum(shifted, 0.0)
+        elif spec.ends_on == "success":
+            shifted = jnp.minimum(shifted, 0.0)
+        return shifted, dict(feature_gap=gap)
 
     def update(state, batch):
         r, _ = raw_reward(state, batch)
