@@ -16,7 +16,7 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   timeout 100 python3 benchmarks/throughput.py --env cartpole --num-envs 1000 8000 --out "$OUT" 2>&1 | grep -v warp | tee -a "$LOG"
 fi
 for task in "$@"; do
-  timeout "${SWEEP_TIMEOUT:-330}" python3 experiments/sweep.py --task "$task" --seeds 7 --out "$OUT" 2>&1 \
+  timeout "${SWEEP_TIMEOUT:-330}" python3 experiments/sweep.py --task "$task" --seeds "${SWEEP_SEEDS:-7}" --algos ${SWEEP_ALGOS:-gmmil gmmil-is gail fem gtal bc} --out "$OUT" 2>&1 \
     | grep -v warp | tee -a "$LOG"
 done
 ls -la "$OUT"
