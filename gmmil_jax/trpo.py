@@ -152,27 +152,42 @@ def backtracking_line_search(
 
     A candidate is accepted if its improvement is positive, at least ``accept_ratio``
     times the linear prediction 2⁻ᵏ·gᵀΔθ, and its mean KL is at most ``2 max_kl``. If no
-    candidate qualifies, the parameters are left unchanged. All K candidates are
-    evaluated in one vmapped pass (branch-free, one compiled program).
+    candidate qualifies, the parameters are left unchanged. Candidates are tried in
+    order under a ``while_loop`` that stops at the first accepted one (usually k = 0),
+    so a step costs one or two evaluations of the batch, not K.
 
     Returns ``(new_flat_params, accepted, fraction, kl)``.
     """
-    fractions = 0.5 ** jnp.arange(max_backtracks, dtype=flat_params.dtype)
     base, _ = objective_and_kl(flat_params)
-    values, kls = jax.vmap(lambda f: objective_and_kl(flat_params + f * full_step))(fractions)
-    improve = values - base
-    valid = (
-        (improve > 0)
-        & (improve >= accept_ratio * fractions * expected_improvement)
-        & (kls <= 2.0 * max_kl)
-        & jnp.isfinite(values)
-        & jnp.isfinite(kls)
-    )
-    first = jnp.argmax(valid)
-    accepted = valid[first]
-    fraction = jnp.where(accepted, fractions[first], 0.0)
+    dtype = flat_params.dtype
+
+    def valid(k):
+        frac = jnp.asarray(0.5, dtype) ** k
+        value, kl = objective_and_kl(flat_params + frac * full_step)
+        improve = value - base
+        ok = (
+            (improve > 0)
+            & (improve >= accept_ratio * frac * expected_improvement)
+            & (kl <= 2.0 * max_kl)
+            & jnp.isfinite(value)
+            & jnp.isfinite(kl)
+        )
+        return ok, frac, kl
+
+    def cond(carry):
+        k, accepted, _, _ = carry
+        return (k < max_backtracks) & ~accepted
+
+    def body(carry):
+        k, _, _, _ = carry
+        ok, frac, kl = valid(k)
+        return k + 1, ok, frac, kl
+
+    init = (jnp.int32(0), jnp.bool_(False), jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
+    _, accepted, frac, kl = jax.lax.while_loop(cond, body, init)
+    fraction = jnp.where(accepted, frac, 0.0)
     new_params = flat_params + fraction * full_step
-    return new_params, accepted, fraction, jnp.where(accepted, kls[first], 0.0)
+    return new_params, accepted, fraction, jnp.where(accepted, kl, 0.0)
 
 
 def trpo_step(
