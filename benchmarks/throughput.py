@@ -54,20 +54,34 @@ def bench_rollout(task: str, num_envs: int, length: int, repeats: int) -> dict:
 
 
 def bench_iteration(task: str, num_envs: int, length: int, chunk: int, repeats: int) -> dict:
-    config = preset(task, algo="true-reward", num_envs=num_envs, rollout_length=length, chunk_size=chunk,
-                    iterations=chunk, value={"minibatches": min(10, num_envs * length)})
+    config = preset(
+        task,
+        algo="true-reward",
+        num_envs=num_envs,
+        rollout_length=length,
+        chunk_size=chunk,
+        iterations=chunk,
+        value={"minibatches": min(10, num_envs * length)},
+    )
     trainer = Trainer(config)
     state = trainer.init(seed_keys(config))
     t = time.perf_counter()
     compiled = jax.jit(jax.vmap(trainer.chunk_one)).lower(state).compile()
     compile_s = time.perf_counter() - t
     best = _time(compiled, state, repeats=repeats)
-    return dict(compile_s=compile_s, seconds=best, steps_per_s=chunk * config.batch_size / best,
-                batch_size=config.batch_size, iterations=chunk)
+    return dict(
+        compile_s=compile_s,
+        seconds=best,
+        steps_per_s=chunk * config.batch_size / best,
+        batch_size=config.batch_size,
+        iterations=chunk,
+    )
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--env", nargs="+", default=["cartpole"], help="tasks")
     p.add_argument("--num-envs", type=int, nargs="+", default=[50, 1000], help="batch sizes B")
     p.add_argument("--rollout-length", type=int, default=100, help="steps T per env per iteration")
@@ -81,12 +95,20 @@ def main() -> None:
         for b in args.num_envs:
             r = bench_rollout(task, b, args.rollout_length, args.repeats)
             it = bench_iteration(task, b, args.rollout_length, args.chunk, args.repeats)
-            row = dict(task=task, num_envs=b, rollout_length=args.rollout_length, rollout=r,
-                       iteration=it, iteration_over_rollout=it["steps_per_s"] / r["steps_per_s"])
+            row = dict(
+                task=task,
+                num_envs=b,
+                rollout_length=args.rollout_length,
+                rollout=r,
+                iteration=it,
+                iteration_over_rollout=it["steps_per_s"] / r["steps_per_s"],
+            )
             results.append(row)
-            print(f"{task:<12} B={b:<6} rollout {r['steps_per_s']:>12,.0f} steps/s   "
-                  f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
-                  f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)")
+            print(
+                f"{task:<12} B={b:<6} rollout {r['steps_per_s']:>12,.0f} steps/s   "
+                f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
+                f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)"
+            )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     device = info["device"].replace(":", "-").replace(" ", "_")

@@ -54,13 +54,19 @@ def reference_witness(z, x, y, bw):
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--n", type=int, default=50_000, help="policy pairs N")
     p.add_argument("--m", type=int, nargs="+", default=[1250, 12_000], help="expert pairs M")
     p.add_argument("--d", type=int, default=393, help="feature dimension D (humanoid: 376 + 17)")
     p.add_argument("--block", type=int, nargs="+", default=[2048], help="block sizes to try")
-    p.add_argument("--precision", nargs="+", default=["highest", "default"], help="matmul precisions")
-    p.add_argument("--ceiling-size", type=int, default=8192, help="square matmul size for the ceiling")
+    p.add_argument(
+        "--precision", nargs="+", default=["highest", "default"], help="matmul precisions"
+    )
+    p.add_argument(
+        "--ceiling-size", type=int, default=8192, help="square matmul size for the ceiling"
+    )
     p.add_argument("--rff-features", type=int, nargs="+", default=[1024, 4096])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", default="benchmarks/results")
@@ -77,34 +83,62 @@ def main() -> None:
         ref = reference_witness(x[:512], x, y, np.asarray(bw))
         for pr in args.precision:
             for block in args.block:
-                f = jax.jit(lambda z, x, y: kernels.witness(z, x, y, bw, block_size=block, precision=pr))
+                f = jax.jit(
+                    lambda z, x, y: kernels.witness(z, x, y, bw, block_size=block, precision=pr)
+                )
                 t = best_time(f, x, x, y, repeats=args.repeats)
                 pairs = args.n * (args.n + m)
                 flops = 2.0 * pairs * args.d
                 got = np.asarray(f(x[:512], x, y))
                 rel = float(np.max(np.abs(got - ref)) / np.max(np.abs(ref)))
-                row = dict(n=args.n, m=m, d=args.d, precision=pr, block=block, seconds=t,
-                           pairs_per_s=pairs / t, flops_per_s=flops / t,
-                           ceiling_flops_per_s=ceilings[pr], fraction_of_ceiling=flops / t / ceilings[pr],
-                           max_rel_error_vs_float64=rel)
+                row = dict(
+                    n=args.n,
+                    m=m,
+                    d=args.d,
+                    precision=pr,
+                    block=block,
+                    seconds=t,
+                    pairs_per_s=pairs / t,
+                    flops_per_s=flops / t,
+                    ceiling_flops_per_s=ceilings[pr],
+                    fraction_of_ceiling=flops / t / ceilings[pr],
+                    max_rel_error_vs_float64=rel,
+                )
                 rows.append(row)
-                print(f"N={args.n} M={m:<6} {pr:<8} block {block:<5} {t*1e3:9.1f} ms  "
-                      f"{pairs/t:.3e} pairs/s  {flops/t/1e12:7.2f} TFLOP/s = "
-                      f"{100*row['fraction_of_ceiling']:.0f}% of {ceilings[pr]/1e12:.1f}  rel.err {rel:.1e}")
+                print(
+                    f"N={args.n} M={m:<6} {pr:<8} block {block:<5} {t * 1e3:9.1f} ms  "
+                    f"{pairs / t:.3e} pairs/s  {flops / t / 1e12:7.2f} TFLOP/s = "
+                    f"{100 * row['fraction_of_ceiling']:.0f}% of {ceilings[pr] / 1e12:.1f}  rel.err {rel:.1e}"
+                )
         for nf in args.rff_features:
             params = kernels.rff_params(jax.random.PRNGKey(5), args.d, bw, nf)
             g = jax.jit(lambda z, x, y: kernels.rff_witness(z, x, y, params))
             t = best_time(g, x, x, y, repeats=args.repeats)
             approx = np.asarray(g(x[:512], x, y))
             rel = float(np.max(np.abs(approx - ref)) / np.max(np.abs(ref)))
-            rows.append(dict(n=args.n, m=m, d=args.d, method="rff", features=nf, seconds=t,
-                             max_rel_error_vs_exact=rel))
-            print(f"N={args.n} M={m:<6} RFF F={nf:<5} {t*1e3:9.1f} ms  rel.err vs exact {rel:.2e}")
+            rows.append(
+                dict(
+                    n=args.n,
+                    m=m,
+                    d=args.d,
+                    method="rff",
+                    features=nf,
+                    seconds=t,
+                    max_rel_error_vs_exact=rel,
+                )
+            )
+            print(
+                f"N={args.n} M={m:<6} RFF F={nf:<5} {t * 1e3:9.1f} ms  rel.err vs exact {rel:.2e}"
+            )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     device = info["device"].replace(":", "-").replace(" ", "_")
     path = out / f"witness-{device}.json"
-    path.write_text(json.dumps(dict(environment=info, args=vars(args), ceilings=ceilings, results=rows), indent=2))
+    path.write_text(
+        json.dumps(
+            dict(environment=info, args=vars(args), ceilings=ceilings, results=rows), indent=2
+        )
+    )
     print(f"wrote {path}")
 
 

@@ -64,7 +64,12 @@ def sweep_trpo(config, expert, runs, log):
     state = trainer.init(keys, expert)
     compiled = trainer.chunk.lower(state).compile()
     compile_s = time.perf_counter() - t0
-    curves: dict[str, list] = {"train_return": [], "mmd2": [], "eval_return": [], "eval_iteration": []}
+    curves: dict[str, list] = {
+        "train_return": [],
+        "mmd2": [],
+        "eval_return": [],
+        "eval_iteration": [],
+    }
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)
     t1 = time.perf_counter()
     chunks = config.iterations // trainer.chunk_size
@@ -74,11 +79,15 @@ def sweep_trpo(config, expert, runs, log):
         curves["train_return"].append(metrics["train_return"])
         if "mmd2" in metrics:
             curves["mmd2"].append(metrics["mmd2"])
-        ret = np.asarray(trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, c))(eval_keys)))
+        ret = np.asarray(
+            trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, c))(eval_keys))
+        )
         curves["eval_return"].append(ret.mean(axis=1))
         curves["eval_iteration"].append((c + 1) * trainer.chunk_size)
-        log(f"  {config.algo:<9} iter {(c + 1) * trainer.chunk_size:>4}/{config.iterations}  "
-            f"eval {ret.mean():8.1f}  ({time.perf_counter() - t1:6.1f} s)")
+        log(
+            f"  {config.algo:<9} iter {(c + 1) * trainer.chunk_size:>4}/{config.iterations}  "
+            f"eval {ret.mean():8.1f}  ({time.perf_counter() - t1:6.1f} s)"
+        )
     run_s = time.perf_counter() - t1
     final = ret  # [R, E] from the last chunk's evaluation
     out = dict(
@@ -103,15 +112,23 @@ def sweep_bc(config, expert, runs, log):
     t1 = time.perf_counter()
     result = compiled(keys, expert)
     jax.block_until_ready(result)
-    returns = np.asarray(jax.jit(jax.vmap(evaluate_one))(result, jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)))
+    returns = np.asarray(
+        jax.jit(jax.vmap(evaluate_one))(result, jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys))
+    )
     run_s = time.perf_counter() - t1
     log(f"  bc        {config.bc.steps} steps  eval {returns.mean():8.1f}  ({run_s:6.1f} s)")
-    return dict(final_returns=returns, compile_s=compile_s, run_s=run_s,
-                val_losses=np.asarray(result.val_losses))
+    return dict(
+        final_returns=returns,
+        compile_s=compile_s,
+        run_s=run_s,
+        val_losses=np.asarray(result.val_losses),
+    )
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--task", required=True)
     p.add_argument("--algos", nargs="+", default=list(TRPO_ALGOS) + ["bc"])
     p.add_argument("--sizes", type=int, nargs="+", default=[1, 4, 7, 10])
@@ -127,8 +144,15 @@ def main() -> None:
     seeds = list(range(args.seeds))
     out_path = Path(args.out) / f"{args.task}.json"
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    result = dict(task=args.task, environment=info, expert_return=expert_ret,
-                  random_return=random_ret, sizes=args.sizes, seeds=seeds, algorithms={})
+    result = dict(
+        task=args.task,
+        environment=info,
+        expert_return=expert_ret,
+        random_return=random_ret,
+        sizes=args.sizes,
+        seeds=seeds,
+        algorithms={},
+    )
     if out_path.exists():  # resume: keep algorithms already done
         prev = json.loads(out_path.read_text())
         if prev.get("sizes") == args.sizes and prev.get("seeds") == seeds:
@@ -143,18 +167,26 @@ def main() -> None:
             overrides["iterations"] = args.iterations
         config = preset(args.task, algo=algo, **overrides)
         expert, runs = stacked_expert(args.task, args.sizes, seeds, config.subsample or 1)
-        print(f"{args.task} {algo}: {len(runs)} runs vmapped, expert sets padded to {expert.obs.shape[1]} pairs")
+        print(
+            f"{args.task} {algo}: {len(runs)} runs vmapped, expert sets padded to {expert.obs.shape[1]} pairs"
+        )
         res = (sweep_bc if algo == "bc" else sweep_trpo)(config, expert, runs, print)
         final = res["final_returns"].mean(axis=1)
         norm = (final - random_ret) / (expert_ret - random_ret)
         entry = dict(
             config=to_dict(config),
-            runs=[dict(num_trajs=n, seed=s, eval_return=float(final[i]), normalized=float(norm[i]))
-                  for i, (n, s) in enumerate(runs)],
-            table={str(n): dict(mean=float(np.mean([norm[i] for i, r in enumerate(runs) if r[0] == n])),
-                                std=float(np.std([norm[i] for i, r in enumerate(runs) if r[0] == n])),
-                                raw=float(np.mean([final[i] for i, r in enumerate(runs) if r[0] == n])))
-                   for n in args.sizes},
+            runs=[
+                dict(num_trajs=n, seed=s, eval_return=float(final[i]), normalized=float(norm[i]))
+                for i, (n, s) in enumerate(runs)
+            ],
+            table={
+                str(n): dict(
+                    mean=float(np.mean([norm[i] for i, r in enumerate(runs) if r[0] == n])),
+                    std=float(np.std([norm[i] for i, r in enumerate(runs) if r[0] == n])),
+                    raw=float(np.mean([final[i] for i, r in enumerate(runs) if r[0] == n])),
+                )
+                for n in args.sizes
+            },
             compile_s=res["compile_s"],
             run_s=res["run_s"],
         )
@@ -162,14 +194,21 @@ def main() -> None:
             entry["eval_curve"] = res["eval_curve"].tolist()
             entry["eval_iteration"] = res["eval_iteration"]
             tr = res["train_return"]  # [R, iterations]; NaN where no episode ended
-            entry["train_return_curve"] = [[None if not np.isfinite(v) else float(v) for v in r] for r in tr]
+            entry["train_return_curve"] = [
+                [None if not np.isfinite(v) else float(v) for v in r] for r in tr
+            ]
             if res["mmd2"] is not None:
                 entry["mmd2_curve"] = res["mmd2"].tolist()
         result["algorithms"][algo] = entry
         result["wall_s"] = time.perf_counter() - t_all
         out_path.write_text(json.dumps(result))  # after every algorithm: an interruption loses one
-        row = "  ".join(f"{n}: {entry['table'][str(n)]['mean']:.2f}±{entry['table'][str(n)]['std']:.2f}" for n in args.sizes)
-        print(f"{args.task} {algo:<9} normalised  {row}   ({res['compile_s']:.0f} s compile, {res['run_s']:.0f} s run)")
+        row = "  ".join(
+            f"{n}: {entry['table'][str(n)]['mean']:.2f}±{entry['table'][str(n)]['std']:.2f}"
+            for n in args.sizes
+        )
+        print(
+            f"{args.task} {algo:<9} normalised  {row}   ({res['compile_s']:.0f} s compile, {res['run_s']:.0f} s run)"
+        )
     print(f"wrote {out_path}")
 
 

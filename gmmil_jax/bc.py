@@ -108,7 +108,9 @@ def train_bc(config: TrainConfig, expert: ExpertData | None = None, log=print) -
     result = jax.jit(jax.vmap(train_one))(keys, expert)
     jax.block_until_ready(result)
     fit_s = time.perf_counter() - t0
-    returns = np.asarray(jax.jit(jax.vmap(evaluate_one))(result, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)))
+    returns = np.asarray(
+        jax.jit(jax.vmap(evaluate_one))(result, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
+    )
     summary = dict(
         run=str(path),
         algo="bc",
@@ -117,7 +119,8 @@ def train_bc(config: TrainConfig, expert: ExpertData | None = None, log=print) -
         eval_return_std=[float(x) for x in returns.std(axis=1)],
         normalized_score=(
             [experts.normalized_score(config.env, float(x)) for x in returns.mean(axis=1)]
-            if experts.has_record(config.env) else None
+            if experts.has_record(config.env)
+            else None
         ),
         fit_s=fit_s,
         **environment_info(),

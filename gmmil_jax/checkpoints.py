@@ -22,7 +22,9 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, incomplete or does not match the model."""
 
 
-def _manager(directory: Path, keep: int | None = None, create: bool = True) -> ocp.CheckpointManager:
+def _manager(
+    directory: Path, keep: int | None = None, create: bool = True
+) -> ocp.CheckpointManager:
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep, create=create, enable_async_checkpointing=False
     )

@@ -325,10 +325,15 @@ def validate(config: TrainConfig) -> None:
         )
     if config.eval_every < 0:
         raise ValueError(f"--eval-every must be ≥ 0, got {config.eval_every}")
-    for name, value in [("num_trajs", config.num_trajs), ("updates_per_batch", config.updates_per_batch),
-                        ("gail.steps", config.gail.steps), ("bc.steps", config.bc.steps),
-                        ("bc.batch_size", config.bc.batch_size), ("gmmil.block_size", config.gmmil.block_size),
-                        ("gmmil.median_samples", config.gmmil.median_samples)]:
+    for name, value in [
+        ("num_trajs", config.num_trajs),
+        ("updates_per_batch", config.updates_per_batch),
+        ("gail.steps", config.gail.steps),
+        ("bc.steps", config.bc.steps),
+        ("bc.batch_size", config.bc.batch_size),
+        ("gmmil.block_size", config.gmmil.block_size),
+        ("gmmil.median_samples", config.gmmil.median_samples),
+    ]:
         if value <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
     if config.subsample is not None and config.subsample <= 0:

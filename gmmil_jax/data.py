@@ -62,7 +62,9 @@ class Demonstrations:
                 f"{self.num_trajectories}; generate more with `python -m gmmil_jax.experts demos`"
             )
         meta = dict(self.metadata, num_trajectories=n)
-        return Demonstrations(self.obs[:n], self.actions[:n], self.lengths[:n], self.returns[:n], meta)
+        return Demonstrations(
+            self.obs[:n], self.actions[:n], self.lengths[:n], self.returns[:n], meta
+        )
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """All valid state-action pairs, ``obs [M, obs_dim]`` and ``actions [M, ...]``."""
@@ -153,7 +155,9 @@ def load(path: str | Path, task_spec: Any = None) -> Demonstrations:
     except KeyError as err:
         raise DatasetError(f"{path} lacks the array {err}; is it a gmmil_jax dataset?") from None
     except Exception as err:  # zipfile/npy errors: truncated or not an npz at all
-        raise DatasetError(f"{path} is corrupt or not an .npz file ({type(err).__name__})") from None
+        raise DatasetError(
+            f"{path} is corrupt or not an .npz file ({type(err).__name__})"
+        ) from None
     try:
         metadata = json.loads(str(arrays["metadata"]))
     except json.JSONDecodeError:
@@ -190,7 +194,9 @@ class ExpertData:
         return self.weights.sum(axis=-1)
 
 
-def subsample_pairs(d: Demonstrations, every: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def subsample_pairs(
+    d: Demonstrations, every: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Every ``every``-th pair of each trajectory, from a random offset in [0, every)."""
     if every < 1:
         raise DatasetError(f"subsampling step must be ≥ 1, got {every}")

@@ -38,7 +38,9 @@ def sq_distances(a: jax.Array, b: jax.Array, precision: Any = "highest") -> jax.
     return jnp.maximum(aa + bb - 2.0 * ab, 0.0)
 
 
-def gaussian_kernel(a: jax.Array, b: jax.Array, bandwidths: jax.Array, precision: Any = "highest") -> jax.Array:
+def gaussian_kernel(
+    a: jax.Array, b: jax.Array, bandwidths: jax.Array, precision: Any = "highest"
+) -> jax.Array:
     """Kernel matrix ``[A, B]``: Σ_σ exp(−‖a_i − b_j‖² / σ)."""
     d = sq_distances(a, b, precision)
     bw = jnp.asarray(bandwidths, a.dtype)
@@ -166,8 +168,13 @@ def mmd2(
 
     def sums(a, b):
         return jnp.sum(
-            _sharded_rows(lambda a_, b_, bw_: kernel_sums(a_, b_, bw_, None, block_size, precision),
-                          a, mesh, b, bw)
+            _sharded_rows(
+                lambda a_, b_, bw_: kernel_sums(a_, b_, bw_, None, block_size, precision),
+                a,
+                mesh,
+                b,
+                bw,
+            )
         )
 
     n, m = x.shape[0], y.shape[0]
@@ -175,10 +182,16 @@ def mmd2(
     if not unbiased:
         return sxx / n**2 + syy / m**2 - 2.0 * sxy / (n * m)
     k_diag = bw.shape[0]
-    return (sxx - n * k_diag) / (n * (n - 1)) + (syy - m * k_diag) / (m * (m - 1)) - 2.0 * sxy / (n * m)
+    return (
+        (sxx - n * k_diag) / (n * (n - 1))
+        + (syy - m * k_diag) / (m * (m - 1))
+        - 2.0 * sxy / (n * m)
+    )
 
 
-def mmd2_from_sums(sum_xx: jax.Array, sum_yy: jax.Array, sum_xy: jax.Array, n: int, m: int) -> jax.Array:
+def mmd2_from_sums(
+    sum_xx: jax.Array, sum_yy: jax.Array, sum_xy: jax.Array, n: int, m: int
+) -> jax.Array:
     """Biased MMD² from the three kernel sums Σk(x,x'), Σk(y,y'), Σk(x,y)."""
     return sum_xx / n**2 + sum_yy / m**2 - 2.0 * sum_xy / (n * m)
 
@@ -211,7 +224,11 @@ def median_sq_distance(
     xs, wx = sub(x, x_weights, kx)
     if y is None:
         d = sq_distances(xs, xs)
-        valid = wx[:, None] & wx[None, :] & (jnp.arange(xs.shape[0])[:, None] < jnp.arange(xs.shape[0])[None, :])
+        valid = (
+            wx[:, None]
+            & wx[None, :]
+            & (jnp.arange(xs.shape[0])[:, None] < jnp.arange(xs.shape[0])[None, :])
+        )
     else:
         ys, wy = sub(y, y_weights, ky)
         d = sq_distances(xs, ys)
@@ -230,7 +247,9 @@ def rff_params(key: jax.Array, dim: int, bandwidths: jax.Array, num_features: in
     """
     bw = jnp.asarray(bandwidths, jnp.float32)
     k_w, k_b = jax.random.split(key)
-    omega = jax.random.normal(k_w, (bw.shape[0], dim, num_features)) * jnp.sqrt(2.0 / bw)[:, None, None]
+    omega = (
+        jax.random.normal(k_w, (bw.shape[0], dim, num_features)) * jnp.sqrt(2.0 / bw)[:, None, None]
+    )
     phase = jax.random.uniform(k_b, (bw.shape[0], num_features), maxval=2 * jnp.pi)
     return dict(omega=omega, phase=phase)
 

@@ -212,7 +212,9 @@ def make_policy(
     """Categorical softmax policy (discrete) or Gaussian with free log-std (continuous)."""
     hidden = tuple(hidden)
     if discrete:
-        return PolicyNetwork(MLP(hidden, action_dim, out_scale=0.01), Categorical(action_dim), obs_dim)
+        return PolicyNetwork(
+            MLP(hidden, action_dim, out_scale=0.01), Categorical(action_dim), obs_dim
+        )
     return PolicyNetwork(GaussianHead(hidden, action_dim), DiagGaussian(action_dim), obs_dim)
 
 

@@ -82,7 +82,9 @@ def policy_act_fn(policy: PolicyNetwork, params, stats: ObsStats, deterministic:
 
     def act(key, obs):
         dist_params = policy.apply(params, stats, obs)
-        return policy.dist.mode(dist_params) if deterministic else policy.dist.sample(key, dist_params)
+        return (
+            policy.dist.mode(dist_params) if deterministic else policy.dist.sample(key, dist_params)
+        )
 
     return act
 

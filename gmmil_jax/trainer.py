@@ -109,7 +109,13 @@ class Trainer:
         else:
             identity = ObsStats.identity(self.spec.obs_dim)
             _, probe = rollout(
-                self.env, self.policy, policy_params, identity, env_state, k_roll, cfg.rollout_length
+                self.env,
+                self.policy,
+                policy_params,
+                identity,
+                env_state,
+                k_roll,
+                cfg.rollout_length,
             )
             stats = ObsStats.from_data(probe.obs)
         env_state, first = rollout(
@@ -141,19 +147,34 @@ class Trainer:
         def one(carry, key):
             params, vstate = carry
             k_trpo, k_val = jax.random.split(key)
-            logp = self.policy.dist.log_prob(self.policy.apply(params, state.obs_stats, obs), actions)
+            logp = self.policy.dist.log_prob(
+                self.policy.apply(params, state.obs_stats, obs), actions
+            )
             weights = jnp.exp(logp - logp_behaviour).reshape(batch.reward.shape)
             rewards, cost_metrics = self.cost.reward(state.cost_state, batch, weights)
             values = value_predict(self.value, vstate, state.obs_stats, batch.obs)
             next_values = value_predict(self.value, vstate, state.obs_stats, batch.next_obs)
             advantages, targets = gae(
-                rewards, values, next_values, batch.terminated, batch.done, cfg.gamma, cfg.gae_lambda
+                rewards,
+                values,
+                next_values,
+                batch.terminated,
+                batch.done,
+                cfg.gamma,
+                cfg.gae_lambda,
             )
             adv = _flatten_tb(advantages)
             if cfg.normalize_advantages:
                 adv = (adv - adv.mean()) / (adv.std() + 1e-8)
             params, tm = trpo_step(
-                self.policy, params, state.obs_stats, obs, actions, adv, k_trpo, cfg.trpo,
+                self.policy,
+                params,
+                state.obs_stats,
+                obs,
+                actions,
+                adv,
+                k_trpo,
+                cfg.trpo,
                 log_prob_behaviour=logp_behaviour,
             )
             vstate, value_loss = fit_value(
@@ -176,8 +197,10 @@ class Trainer:
         keys = jax.random.split(key, cfg.updates_per_batch)
         (params, vstate), per_update = jax.lax.scan(one, (state.policy_params, state.value), keys)
         # Log the first update's cost metrics (the batch as sampled) and the last step's.
-        metrics = {k: (v[0] if k in ("mmd2", "is_weight_max", "is_weight_min") else v[-1])
-                   for k, v in per_update.items()}
+        metrics = {
+            k: (v[0] if k in ("mmd2", "is_weight_max", "is_weight_min") else v[-1])
+            for k, v in per_update.items()
+        }
         metrics["accepted"] = jnp.mean(per_update["accepted"])
         return state.replace(policy_params=params, value=vstate), metrics
 
@@ -421,7 +444,11 @@ def train(
         _truncate_metrics(metrics_file, start_iter)
         log(f"resumed {path} at iteration {start_iter}")
     else:
-        meta = dict(config=to_dict(config), environment=environment_info(), task=dataclasses.asdict(trainer.spec))
+        meta = dict(
+            config=to_dict(config),
+            environment=environment_info(),
+            task=dataclasses.asdict(trainer.spec),
+        )
         (path / "config.json").write_text(json.dumps(meta, indent=2))
         checkpoints.save(ckpt_dir, 0, state, keep=config.keep_checkpoints)
     if config.algo == "true-reward" and resume is None:
@@ -458,11 +485,17 @@ def train(
         last_chunk = c == total_chunks - 1
         evaluate_now = last_chunk or (config.eval_every and (c + 1) % config.eval_every == 0)
         if evaluate_now:
-            eval_returns = np.asarray(trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys)))
+            eval_returns = np.asarray(
+                trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys))
+            )
             rows[-1]["eval_return"] = [float(x) for x in eval_returns.mean(axis=1)]
         _append_jsonl(metrics_file, rows)
         checkpoints.save(ckpt_dir, it, state, keep=config.keep_checkpoints)
-        train_ret = float(np.nanmean(metrics["train_return"][:, -1])) if np.isfinite(metrics["train_return"][:, -1]).any() else float("nan")
+        train_ret = (
+            float(np.nanmean(metrics["train_return"][:, -1]))
+            if np.isfinite(metrics["train_return"][:, -1]).any()
+            else float("nan")
+        )
         line = (
             f"[{config.env} {config.algo}] iter {it}/{config.iterations}  "
             f"env steps {it * batch * config.num_seeds:,}  "
@@ -490,7 +523,8 @@ def train(
         eval_return_std=[float(x) for x in eval_returns.std(axis=1)],
         normalized_score=(
             [experts.normalized_score(config.env, float(x)) for x in eval_returns.mean(axis=1)]
-            if experts.has_record(config.env) else None
+            if experts.has_record(config.env)
+            else None
         ),
         init_s=init_s,
         compile_s=compile_s,

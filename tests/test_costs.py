@@ -58,9 +58,14 @@ def make_batch(obs: np.ndarray, action: np.ndarray) -> Transition:
     return Transition(
         obs=jnp.asarray(obs, jnp.float32),
         action=jnp.asarray(action, jnp.int32),
-        reward=zeros, terminated=zeros, truncated=zeros, done=zeros,
+        reward=zeros,
+        terminated=zeros,
+        truncated=zeros,
+        done=zeros,
         next_obs=jnp.asarray(obs, jnp.float32),
-        log_prob=zeros, episode_return=zeros, episode_length=zeros,
+        log_prob=zeros,
+        episode_return=zeros,
+        episode_length=zeros,
     )
 
 
@@ -85,9 +90,11 @@ def random_expert(spec, seed: int, m: int = 23, pad: int = 4, interleave: bool =
         perm = rng.permutation(m + pad)
         all_obs, all_act, w = all_obs[perm], all_act[perm], w[perm]
         obs, act = all_obs[w > 0], all_act[w > 0]
-    expert = ExpertData(obs=jnp.asarray(all_obs, jnp.float32),
-                        actions=jnp.asarray(all_act, jnp.int32),
-                        weights=jnp.asarray(w, jnp.float32))
+    expert = ExpertData(
+        obs=jnp.asarray(all_obs, jnp.float32),
+        actions=jnp.asarray(all_act, jnp.int32),
+        weights=jnp.asarray(w, jnp.float32),
+    )
     return expert, obs, act
 
 
@@ -267,9 +274,18 @@ def imitation_config(algo: str, **changes):
     """Two seeds imitating the shipped cartpole expert (10 demos, every 10th pair: M = 200)
     with 8 × 200 steps a batch. Both trainer tests share these sizes, so the second one's
     ``init`` program (rollout + cost init) comes from the compilation cache."""
-    return preset("cartpole", algo=algo, num_trajs=10, num_envs=8, rollout_length=200,
-                  eval_episodes=4, num_seeds=2, policy_hidden=(32,), value_hidden=(32,),
-                  **changes)
+    return preset(
+        "cartpole",
+        algo=algo,
+        num_trajs=10,
+        num_envs=8,
+        rollout_length=200,
+        eval_episodes=4,
+        num_seeds=2,
+        policy_hidden=(32,),
+        value_hidden=(32,),
+        **changes,
+    )
 
 
 def test_gmmil_mmd2_falls_while_imitating_cartpole():
@@ -341,8 +357,9 @@ GAIL_CFG = GAILConfig(lr=0.01, hidden=(32, 32))
 def gail():
     """Jitted GAIL for cartpole, and acrobot's init and reward (its update is the same code)."""
     cartpole, acrobot = make_gail(CARTPOLE, GAIL_CFG), make_gail(ACROBOT, GAIL_CFG)
-    return dict(cartpole=jitted(cartpole),
-                acrobot=(jax.jit(acrobot.init), jax.jit(acrobot.reward), None))
+    return dict(
+        cartpole=jitted(cartpole), acrobot=(jax.jit(acrobot.init), jax.jit(acrobot.reward), None)
+    )
 
 
 def test_gail_discriminator_loss_falls_and_accuracy_rises(gail):
@@ -391,9 +408,11 @@ def test_gail_resamples_as_many_expert_rows_as_policy_rows(gail):
     init, _, update = gail["cartpole"]
     obs = np.array([[2.0, 1.0, -1.0, 0.5], [-2.0, -1.0, 1.0, -0.5]])
     garbage = np.full((25, 4), 77.0)  # 27 rows in all, as elsewhere
-    expert = ExpertData(obs=jnp.asarray(np.concatenate([obs, garbage]), jnp.float32),
-                        actions=jnp.asarray([0, 1] + [1] * 25, jnp.int32),
-                        weights=jnp.asarray([1, 1] + [0] * 25, jnp.float32))
+    expert = ExpertData(
+        obs=jnp.asarray(np.concatenate([obs, garbage]), jnp.float32),
+        actions=jnp.asarray([0, 1] + [1] * 25, jnp.int32),
+        weights=jnp.asarray([1, 1] + [0] * 25, jnp.float32),
+    )
     batch = random_batch(CARTPOLE, 40)
     n = T * B
     state = init(KEY, expert, batch)

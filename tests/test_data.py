@@ -17,8 +17,14 @@ def make_demos(n=3, t=200, task="cartpole"):
     mask = np.arange(t)[None] < lengths[:, None]
     obs[~mask] = 0
     actions[~mask] = 0
-    meta = dict(schema_version=data.SCHEMA_VERSION, task=task, task_version="v0",
-                num_trajectories=n, seed=0, expert_return=200.0)
+    meta = dict(
+        schema_version=data.SCHEMA_VERSION,
+        task=task,
+        task_version="v0",
+        num_trajectories=n,
+        seed=0,
+        expert_return=200.0,
+    )
     return data.Demonstrations(obs, actions, lengths, lengths.astype(np.float32), meta)
 
 
@@ -71,8 +77,13 @@ def test_nan_empty_and_too_many():
     with pytest.raises(data.DatasetError, match="NaN"):
         data.Demonstrations(obs, d.actions, d.lengths, d.returns, d.metadata)
     with pytest.raises(data.DatasetError, match="no trajectories"):
-        data.Demonstrations(d.obs[:0], d.actions[:0], d.lengths[:0], d.returns[:0],
-                            dict(d.metadata, num_trajectories=0))
+        data.Demonstrations(
+            d.obs[:0],
+            d.actions[:0],
+            d.lengths[:0],
+            d.returns[:0],
+            dict(d.metadata, num_trajectories=0),
+        )
     with pytest.raises(data.DatasetError, match="asked for 5 trajectories .* has 3"):
         d.take(5)
 
@@ -80,7 +91,9 @@ def test_nan_empty_and_too_many():
 def test_schema_version_and_action_range(tmp_path):
     d = make_demos()
     with pytest.raises(data.DatasetError, match="schema version 99"):
-        data.Demonstrations(d.obs, d.actions, d.lengths, d.returns, dict(d.metadata, schema_version=99))
+        data.Demonstrations(
+            d.obs, d.actions, d.lengths, d.returns, dict(d.metadata, schema_version=99)
+        )
     acts = d.actions.copy()
     acts[0, 0] = 5
     bad = data.Demonstrations(d.obs, acts, d.lengths, d.returns, d.metadata)

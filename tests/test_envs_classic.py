@@ -83,7 +83,11 @@ def _random_states(name, n, rng, full_range=False):
         hi = np.array([2.4, 2.0, 0.21, 2.5])
         s = rng.uniform(-hi, hi, size=(n, 4))
     elif name == "acrobot":
-        hi = np.array([np.pi, np.pi, 4 * np.pi, 9 * np.pi] if full_range else [np.pi, np.pi, 2 * np.pi, 4 * np.pi])
+        hi = np.array(
+            [np.pi, np.pi, 4 * np.pi, 9 * np.pi]
+            if full_range
+            else [np.pi, np.pi, 2 * np.pi, 4 * np.pi]
+        )
         s = rng.uniform(-hi, hi, size=(n, 4))
     else:
         s = np.stack([rng.uniform(-1.2, 0.6, n), rng.uniform(-0.07, 0.07, n)], axis=1)
@@ -195,8 +199,14 @@ def test_acrobot_terminal_reward_and_done():
     # Near the goal: some next states are terminal (reward 0, done 1), others not.
     rng = np.random.default_rng(2)
     states = np.stack(
-        [rng.uniform(2.2, 3.1, 200) * rng.choice([-1, 1], 200), rng.uniform(-0.6, 0.6, 200),
-         rng.uniform(-2, 2, 200), rng.uniform(-3, 3, 200)], axis=1).astype(np.float32)
+        [
+            rng.uniform(2.2, 3.1, 200) * rng.choice([-1, 1], 200),
+            rng.uniform(-0.6, 0.6, 200),
+            rng.uniform(-2, 2, 200),
+            rng.uniform(-3, 3, 200),
+        ],
+        axis=1,
+    ).astype(np.float32)
     n_term = _one_step_check("acrobot", states, 0.0, 1e-4)
     assert 0 < n_term < 3 * len(states)
 

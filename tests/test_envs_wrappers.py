@@ -87,7 +87,9 @@ def test_evaluate_and_record_agree_on_first_episodes():
     # cartpole pays +1 per step: return = length; padding after the episode is zero
     np.testing.assert_array_equal(np.asarray(rec["returns"]), np.asarray(rec["lengths"]))
     n0 = int(rec["lengths"][0])
-    assert np.all(np.asarray(rec["obs"][0, n0:]) == 0) and np.any(np.asarray(rec["obs"][0, :n0]) != 0)
+    assert np.all(np.asarray(rec["obs"][0, n0:]) == 0) and np.any(
+        np.asarray(rec["obs"][0, :n0]) != 0
+    )
     # random cartpole lasts about 22 steps (gym's known figure)
     assert 12 < float(returns.mean()) < 35
 

@@ -8,8 +8,15 @@ from gmmil_jax.trainer import train
 
 @pytest.mark.slow
 def test_gmmil_imitates_cartpole_from_one_trajectory(tmp_path):
-    config = preset("cartpole", algo="gmmil", num_trajs=1, num_seeds=2, iterations=40,
-                    chunk_size=20, run_dir=str(tmp_path))
+    config = preset(
+        "cartpole",
+        algo="gmmil",
+        num_trajs=1,
+        num_seeds=2,
+        iterations=40,
+        chunk_size=20,
+        run_dir=str(tmp_path),
+    )
     result = train(config, log=lambda s: None)
     scores = result.summary["normalized_score"]
     assert min(scores) >= 0.9, scores

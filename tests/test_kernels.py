@@ -78,8 +78,9 @@ def gaussian_pair_mmd2(mu, s2, dim, bw):
     δ = x − x' ~ N(m, 2s²I) per coordinate, and E exp(−δ²/σ) = (1 + 4s²/σ)^{-1/2}
     exp(−m²/(σ + 4s²)); so MMD² = Σ_σ (1 + 4s²/σ)^{-D/2} (2 − 2 exp(−‖μ‖²/(σ + 4s²))).
     """
-    return sum((1 + 4 * s2 / s) ** (-dim / 2) * (2 - 2 * np.exp(-np.sum(mu**2) / (s + 4 * s2)))
-               for s in bw)
+    return sum(
+        (1 + 4 * s2 / s) ** (-dim / 2) * (2 - 2 * np.exp(-np.sum(mu**2) / (s + 4 * s2))) for s in bw
+    )
 
 
 @pytest.fixture(scope="module")
@@ -120,8 +121,9 @@ def test_sq_distances_are_clipped_at_zero():
 
 @pytest.mark.parametrize("block_size", [7, 4096])
 def test_kernel_sums_weighted_matches_numpy(data, block_size):
-    got = kernel_sums(f32(data["z"]), f32(data["x"]), f32(BW), f32(data["wx"]),
-                      block_size=block_size)
+    got = kernel_sums(
+        f32(data["z"]), f32(data["x"]), f32(BW), f32(data["wx"]), block_size=block_size
+    )
     ref = np_kernel(data["z"], data["x"], BW) @ data["wx"]
     assert got.shape == (37,)
     assert rel_err(got, ref) <= RTOL
@@ -135,8 +137,7 @@ def test_witness_with_weights_and_padding_matches_numpy(data, block_size):
     # 9 padded expert rows of garbage, masked by y_weights: M is the number of real rows
     y_pad, mask = data["y_pad"], data["mask"]
     ref = np_witness(z, x, y, BW, wx)
-    got = witness(f32(z), f32(x), f32(y_pad), f32(BW), f32(wx), f32(mask),
-                  block_size=block_size)
+    got = witness(f32(z), f32(x), f32(y_pad), f32(BW), f32(wx), f32(mask), block_size=block_size)
     assert got.shape == (37,)
     assert rel_err(got, ref) <= RTOL
     # the same without padding, and the unweighted witness
@@ -149,8 +150,7 @@ def test_witness_with_weights_and_padding_matches_numpy(data, block_size):
 @pytest.mark.parametrize("block_size", [7, 4096])
 @pytest.mark.parametrize("unbiased", [False, True])
 def test_mmd2_matches_numpy(data, block_size, unbiased):
-    got = mmd2(f32(data["x"]), f32(data["y"]), f32(BW), unbiased=unbiased,
-               block_size=block_size)
+    got = mmd2(f32(data["x"]), f32(data["y"]), f32(BW), unbiased=unbiased, block_size=block_size)
     assert got.shape == ()
     assert rel_err(got, np_mmd2(data["x"], data["y"], BW, unbiased)) <= RTOL
 
@@ -171,14 +171,19 @@ def test_blockwise_equals_one_block(data, block_size):
     big = 4096  # ≥ every N, M, L here: a single block
     tight = 1e-5  # the same float32 sums in a different order
     pairs = [
-        (kernel_sums(z, x, f32(BW), wx, block_size=block_size),
-         kernel_sums(z, x, f32(BW), wx, block_size=big)),
-        (witness(z, x, y, f32(BW), wx, block_size=block_size),
-         witness(z, x, y, f32(BW), wx, block_size=big)),
-        (mmd2(x, y, f32(BW), block_size=block_size),
-         mmd2(x, y, f32(BW), block_size=big)),
-        (mmd2(x, y, f32(BW), unbiased=True, block_size=block_size),
-         mmd2(x, y, f32(BW), unbiased=True, block_size=big)),
+        (
+            kernel_sums(z, x, f32(BW), wx, block_size=block_size),
+            kernel_sums(z, x, f32(BW), wx, block_size=big),
+        ),
+        (
+            witness(z, x, y, f32(BW), wx, block_size=block_size),
+            witness(z, x, y, f32(BW), wx, block_size=big),
+        ),
+        (mmd2(x, y, f32(BW), block_size=block_size), mmd2(x, y, f32(BW), block_size=big)),
+        (
+            mmd2(x, y, f32(BW), unbiased=True, block_size=block_size),
+            mmd2(x, y, f32(BW), unbiased=True, block_size=big),
+        ),
     ]
     for blocked, whole in pairs:
         assert rel_err(blocked, whole) <= tight
@@ -227,8 +232,12 @@ def test_unbiased_mmd2_mean_matches_population_value(draws_mmd2):
     # population value: closed form, and an estimate from 3000 + 3000 samples that agrees
     population = gaussian_pair_mmd2(mu, 1.0, 2, BW)
     rng = np.random.default_rng(3)
-    big = mmd2(f32(rng.normal(size=(3000, 2))), f32(rng.normal(size=(3000, 2)) + mu),
-                       f32(BW), unbiased=True)
+    big = mmd2(
+        f32(rng.normal(size=(3000, 2))),
+        f32(rng.normal(size=(3000, 2)) + mu),
+        f32(BW),
+        unbiased=True,
+    )
     assert abs(float(big) - population) < 0.05 * population
     biased, unbiased = draws_mmd2(mu)
     se = unbiased.std(ddof=1) / np.sqrt(len(unbiased))
@@ -383,13 +392,21 @@ def test_sharded_equals_unsharded_on_four_cpu_devices(data, tmp_path):
     env["XLA_FLAGS"] = flags.strip()
     cache = jax.config.jax_compilation_cache_dir  # share the session's compile cache (conftest)
     if cache:
-        env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    proc = subprocess.run([sys.executable, "-c", _SHARDED_SCRIPT, str(tmp_path / "data.npz")],
-                          env=env, capture_output=True, text=True, timeout=240)
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=cache,
+            JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+            JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+        )
+    proc = subprocess.run(
+        [sys.executable, "-c", _SHARDED_SCRIPT, str(tmp_path / "data.npz")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    out = json.loads(line[len("RESULT "):])
+    out = json.loads(line[len("RESULT ") :])
     assert out["devices"] == 4 and out["mesh_size"] == 4
     got = {k: np.asarray(v) for k, v in out["values"].items()}
 
@@ -411,9 +428,14 @@ def test_sharded_equals_unsharded_on_four_cpu_devices(data, tmp_path):
     # `scale`), so float32 reordering moves it by a few ulps of those, more relative to the
     # value itself: measured 4e-7 and 8e-7 of the value (1.5e-6–3e-6 on other data), 5e-8
     # of `scale`
-    scale = sum(float(np.mean(np_kernel(p, q, BW))) * c
-                for p, q, c in ((data["x"], data["x"], 1), (data["y"], data["y"], 1),
-                                (data["x"], data["y"], 2)))
+    scale = sum(
+        float(np.mean(np_kernel(p, q, BW))) * c
+        for p, q, c in (
+            (data["x"], data["x"], 1),
+            (data["y"], data["y"], 1),
+            (data["x"], data["y"], 2),
+        )
+    )
     for name in ("mmd2_biased", "mmd2_unbiased"):
         assert float(ref[name]) > 0.02, name
         assert rel_err(got[name], ref[name]) <= 1e-5, name

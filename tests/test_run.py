@@ -9,9 +9,22 @@ import tempfile
 
 import pytest
 
-TINY = ["--num-envs", "4", "--rollout-length", "16", "--eval-episodes", "4",
-        "--value.minibatches", "2", "--value.epochs", "1", "--policy-hidden", "16",
-        "--value-hidden", "16"]
+TINY = [
+    "--num-envs",
+    "4",
+    "--rollout-length",
+    "16",
+    "--eval-episodes",
+    "4",
+    "--value.minibatches",
+    "2",
+    "--value.epochs",
+    "1",
+    "--policy-hidden",
+    "16",
+    "--value-hidden",
+    "16",
+]
 
 
 def run_cli(*args, cwd=None, module="gmmil_jax.run"):
@@ -21,7 +34,11 @@ def run_cli(*args, cwd=None, module="gmmil_jax.run"):
     )
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     return subprocess.run(
-        [sys.executable, "-m", module, *args], capture_output=True, text=True, cwd=cwd, env=env,
+        [sys.executable, "-m", module, *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
         timeout=600,
     )
 
@@ -34,8 +51,21 @@ def error_lines(proc):
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    proc = run_cli("--env", "cartpole", "--algo", "true-reward", "--iterations", "4",
-                   "--chunk-size", "2", *TINY, "--run-dir", str(root), "--name", "smoke")
+    proc = run_cli(
+        "--env",
+        "cartpole",
+        "--algo",
+        "true-reward",
+        "--iterations",
+        "4",
+        "--chunk-size",
+        "2",
+        *TINY,
+        "--run-dir",
+        str(root),
+        "--name",
+        "smoke",
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return root, proc
 
@@ -57,9 +87,25 @@ def test_smoke_run_writes_the_run_folder(smoke_run):
 
 @pytest.mark.parametrize("algo", ["gmmil", "bc"])
 def test_imitation_smoke_run(algo, tmp_path):
-    proc = run_cli("--env", "cartpole", "--algo", algo, "--num-trajs", "1", "--iterations", "2",
-                   "--chunk-size", "2", "--bc.steps", "200", *TINY, "--run-dir", str(tmp_path),
-                   "--name", algo)
+    proc = run_cli(
+        "--env",
+        "cartpole",
+        "--algo",
+        algo,
+        "--num-trajs",
+        "1",
+        "--iterations",
+        "2",
+        "--chunk-size",
+        "2",
+        "--bc.steps",
+        "200",
+        *TINY,
+        "--run-dir",
+        str(tmp_path),
+        "--name",
+        algo,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((tmp_path / algo / "summary.json").read_text())
     assert len(summary["normalized_score"]) == 1
@@ -72,8 +118,12 @@ def test_imitation_smoke_run(algo, tmp_path):
 def test_help_documents_every_option():
     proc = run_cli("--help")
     assert proc.returncode == 0
-    for flag, doc in [("--trpo.max-kl", "Trust-region radius"), ("--num-seeds", "vmapped"),
-                      ("--resume", "last checkpoint"), ("--value.lr", "Adam")]:
+    for flag, doc in [
+        ("--trpo.max-kl", "Trust-region radius"),
+        ("--num-seeds", "vmapped"),
+        ("--resume", "last checkpoint"),
+        ("--value.lr", "Adam"),
+    ]:
         assert flag in proc.stdout and doc in proc.stdout, flag
 
 
@@ -84,12 +134,17 @@ def test_help_documents_every_option():
         (["--env", "cartpole", "--num-envs", "0"], "--num-envs must be positive"),
         (["--env", "cartpole", "--gamma", "1.5"], "--gamma must be in"),
         (["--env", "cartpole", "--trpo.max-kl", "-1"], "--trpo.max-kl must be positive"),
-        (["--env", "cartpole", "--algo", "true-reward", "--shaping", "nope"], "unknown shaping 'nope'"),
+        (
+            ["--env", "cartpole", "--algo", "true-reward", "--shaping", "nope"],
+            "unknown shaping 'nope'",
+        ),
         (["--env", "cartpole", "--num-trajs", "999"], "asked for 999 trajectories"),
         (["--env", "cartpole", "--num-trajs", "0"], "--num-trajs must be positive"),
         (["--env", "cartpole", "--subsample", "0"], "--subsample must be positive"),
-        (["--env", "cartpole", "--demos", "gmmil_jax/experts/acrobot/demos.npz"],
-         "dataset is for task 'acrobot', not 'cartpole'"),
+        (
+            ["--env", "cartpole", "--demos", "gmmil_jax/experts/acrobot/demos.npz"],
+            "dataset is for task 'acrobot', not 'cartpole'",
+        ),
         (["--env", "cartpole", "--demos", "/nonexistent/demos.npz"], "no dataset at"),
     ],
 )

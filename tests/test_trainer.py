@@ -16,8 +16,16 @@ from gmmil_jax.trainer import (
     train,
 )
 
-TINY = dict(num_envs=4, rollout_length=16, chunk_size=2, iterations=4, eval_episodes=4,
-            value={"minibatches": 2, "epochs": 1}, policy_hidden=(16,), value_hidden=(16,))
+TINY = dict(
+    num_envs=4,
+    rollout_length=16,
+    chunk_size=2,
+    iterations=4,
+    eval_episodes=4,
+    value={"minibatches": 2, "epochs": 1},
+    policy_hidden=(16,),
+    value_hidden=(16,),
+)
 
 
 def tiny(task="cartpole", **kw):
@@ -92,7 +100,9 @@ def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
 
     cost = costs.CostLearner(base.init, poisoned, update, name="poisoned")
     config = tiny(iterations=4, run_dir=str(tmp_path), name="nan")
-    with pytest.raises(TrainingDivergedError, match="non-finite .* last good checkpoint \\(iteration 0\\)"):
+    with pytest.raises(
+        TrainingDivergedError, match="non-finite .* last good checkpoint \\(iteration 0\\)"
+    ):
         train(config, cost=cost, log=lambda s: None)
     assert (tmp_path / "nan" / "checkpoints" / "0").is_dir()
 
@@ -100,8 +110,14 @@ def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
 @pytest.mark.slow
 def test_trpo_solves_cartpole_on_three_seeds(tmp_path):
     """TRPO on the true reward reaches the 200-step cap on each of 3 seeds (CPU)."""
-    config = preset("cartpole", algo="true-reward", num_seeds=3, iterations=30, chunk_size=10,
-                    run_dir=str(tmp_path))
+    config = preset(
+        "cartpole",
+        algo="true-reward",
+        num_seeds=3,
+        iterations=30,
+        chunk_size=10,
+        run_dir=str(tmp_path),
+    )
     result = train(config, log=lambda s: None)
     per_seed = result.eval_returns.mean(axis=1)
     assert per_seed.min() >= 195.0, per_seed

@@ -29,7 +29,9 @@ def from_config(config: Any, mesh: Any = None) -> CostLearner:
 
     spec = envs.spec(config.env)
     if config.algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm '{config.algo}' for the TRPO trainer; known: {', '.join(ALGORITHMS)}")
+        raise ValueError(
+            f"unknown algorithm '{config.algo}' for the TRPO trainer; known: {', '.join(ALGORITHMS)}"
+        )
     if config.algo in ("gmmil", "gmmil-is"):
         from gmmil_jax.costs.gmmil import make_gmmil
 

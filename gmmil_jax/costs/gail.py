@@ -62,7 +62,9 @@ def make_gail(spec: TaskSpec, config: GAILConfig) -> CostLearner:
         raw = raw_features(spec, expert.obs, expert.actions)
         stats = weighted_stats(raw, expert.weights)
         params = net.init(k_net, jnp.zeros((1, raw.shape[-1]), jnp.float32))
-        return GAILState(params, opt.init(params), stats, standardize(raw, stats), expert.weights, key)
+        return GAILState(
+            params, opt.init(params), stats, standardize(raw, stats), expert.weights, key
+        )
 
     def reward(state, batch, weights=None):
         del weights

@@ -74,8 +74,9 @@ def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
             y, None, k_med2, config.median_samples, x_weights=expert.weights
         )
         bw = jnp.stack([sigma1, sigma2])
-        return GMMILState(y, expert.weights, stats, bw, expert_sum(y, expert.weights, bw),
-                          jnp.int32(0), key)
+        return GMMILState(
+            y, expert.weights, stats, bw, expert_sum(y, expert.weights, bw), jnp.int32(0), key
+        )
 
     def reward(state, batch, weights=None):
         x = features(state.feature_stats, batch.obs, batch.action)

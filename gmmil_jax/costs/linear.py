@@ -33,7 +33,9 @@ class LinearState:
     """Running minimum (failure tasks) or maximum (success tasks) of the raw reward."""
 
 
-def linear_features(spec: TaskSpec, stats: ObsStats, obs: jax.Array, actions: jax.Array, doubled: bool):
+def linear_features(
+    spec: TaskSpec, stats: ObsStats, obs: jax.Array, actions: jax.Array, doubled: bool
+):
     """φ ``[N, F]`` = [x, (0.01 x)², 1]; GTAL's doubled class uses [φ, −φ]."""
     raw = raw_features(spec, obs, actions)
     x = standardize(raw.reshape(-1, raw.shape[-1]), stats)

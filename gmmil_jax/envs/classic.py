@@ -245,9 +245,9 @@ class Acrobot(_ClassicEnv):
             + (m1 * lc1 + m2 * l1) * g * jnp.cos(theta1 - math.pi / 2.0)
             + phi2
         )
-        ddtheta2 = (
-            a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * jnp.sin(theta2) - phi2
-        ) / (m2 * lc2**2 + I2 - d2**2 / d1)
+        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * jnp.sin(theta2) - phi2) / (
+            m2 * lc2**2 + I2 - d2**2 / d1
+        )
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
         return jnp.stack([dtheta1, dtheta2, ddtheta1, ddtheta2])
 
@@ -310,7 +310,9 @@ class MountainCar(_ClassicEnv):
         velocity = jnp.clip(velocity, -self.max_speed, self.max_speed)
         position = jnp.clip(position + velocity, self.min_position, self.max_position)
         velocity = jnp.where(
-            (position == jnp.float32(self.min_position)) & (velocity < 0), jnp.float32(0.0), velocity
+            (position == jnp.float32(self.min_position)) & (velocity < 0),
+            jnp.float32(0.0),
+            velocity,
         )
         ns = jnp.stack([position, velocity]).astype(jnp.float32)
         terminated = (position >= self.goal_position) & (velocity >= self.goal_velocity)

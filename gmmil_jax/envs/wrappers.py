@@ -75,9 +75,7 @@ class BatchedEnv(Env):
             key=jax.random.split(keys[0], self.num_envs),
         )
         metrics = dict(state.metrics, episode_return=zeros, episode_length=zeros)
-        return state.replace(
-            reward=zeros, done=zeros, info=info, metrics=metrics
-        )
+        return state.replace(reward=zeros, done=zeros, info=info, metrics=metrics)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Step all copies with ``action [B, ...]``; finished copies are reset."""

@@ -76,7 +76,10 @@ def load_expert(task: str, root: Path | None = None) -> Expert:
         )
     info = json.loads(record_file.read_text())
     policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, tuple(info["policy_hidden"]))
-    target = {"params": policy.init(jax.random.PRNGKey(0)), "obs_stats": ObsStats.identity(spec.obs_dim)}
+    target = {
+        "params": policy.init(jax.random.PRNGKey(0)),
+        "obs_stats": ObsStats.identity(spec.obs_dim),
+    }
     try:
         _, restored = checkpoints.restore(folder / "policy", target)
     except checkpoints.CheckpointError as err:
@@ -84,7 +87,9 @@ def load_expert(task: str, root: Path | None = None) -> Expert:
     return Expert(task, policy, restored["params"], restored["obs_stats"], info)
 
 
-def load_demos(task: str, num_trajectories: int | None = None, root: Path | None = None) -> data.Demonstrations:
+def load_demos(
+    task: str, num_trajectories: int | None = None, root: Path | None = None
+) -> data.Demonstrations:
     """The demonstrations of ``task``'s expert (all, or the first ``num_trajectories``)."""
     path = expert_dir(task, root) / "demos.npz"
     if not path.is_file():

@@ -71,8 +71,9 @@ def cmd_train(args: argparse.Namespace) -> None:
     # A fresh evaluation (new seed) for the record, so selection does not bias it upward.
     returns = evaluate_act(args.env, policy_act_fn(policy, params, stats, False), 50, seed=10_000)
     info = dict(
-        eval_return=dict(mean=float(returns.mean()), std=float(returns.std()), episodes=50,
-                         sampling="stochastic"),
+        eval_return=dict(
+            mean=float(returns.mean()), std=float(returns.std()), episodes=50, sampling="stochastic"
+        ),
         random_return=random_policy_return(args.env),
         seed_eval_returns=[float(x) for x in per_seed],
         chosen_seed=config.seed + best,
@@ -112,18 +113,27 @@ def cmd_show(args: argparse.Namespace) -> None:
         r, z = e.info["eval_return"], e.info["random_return"]
         demos = expert_dir(task) / "demos.npz"
         n = data.load(demos).num_trajectories if demos.is_file() else 0
-        print(f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} {n:>6}  {expert_dir(task)}")
+        print(
+            f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} {n:>6}  {expert_dir(task)}"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gmmil_jax.experts", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m gmmil_jax.experts",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("train", help="train and save an expert on the true reward")
     p.add_argument("--env", required=True, help="task name")
-    p.add_argument("--num-seeds", type=int, default=3, help="seeds trained side by side; the best is kept")
+    p.add_argument(
+        "--num-seeds", type=int, default=3, help="seeds trained side by side; the best is kept"
+    )
     p.add_argument("--seed", type=int, default=0, help="first seed")
-    p.add_argument("--iterations", type=int, default=None, help="override the task's expert iterations")
+    p.add_argument(
+        "--iterations", type=int, default=None, help="override the task's expert iterations"
+    )
     p.add_argument("--run-dir", default="runs", help="where the training run folder goes")
     p.add_argument("--out", default=None, help=f"expert folder (default {EXPERTS_DIR}/<task>)")
     p.add_argument("--force", action="store_true", help="replace an existing expert")
@@ -132,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--env", required=True, help="task name")
     p.add_argument("--num-trajs", type=int, default=25, help="trajectories to record")
     p.add_argument("--seed", type=int, default=0, help="rollout seed")
-    p.add_argument("--root", default=None, help="folder holding <task>/expert.json (default: shipped)")
+    p.add_argument(
+        "--root", default=None, help="folder holding <task>/expert.json (default: shipped)"
+    )
     p.add_argument("--out", default=None, help="output .npz (default: beside the expert)")
     p.add_argument("--force", action="store_true", help="replace an existing file")
     p.set_defaults(func=cmd_demos)
@@ -145,8 +157,14 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "num_trajs", 1) <= 0:
             raise ValueError(f"--num-trajs must be positive, got {args.num_trajs}")
         args.func(args)
-    except (ValueError, ExpertError, RunFolderError, TrainingDivergedError,
-            checkpoints.CheckpointError, data.DatasetError) as err:
+    except (
+        ValueError,
+        ExpertError,
+        RunFolderError,
+        TrainingDivergedError,
+        checkpoints.CheckpointError,
+        data.DatasetError,
+    ) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
