@@ -95,7 +95,7 @@ def train_bc(config: TrainConfig, expert: ExpertData | None = None, log=print) -
 
     from gmmil_jax import experts
     from gmmil_jax.config import to_dict
-    from gmmil_jax.trainer import environment_info, new_run_dir, seed_keys
+    from gmmil_jax.trainer import environment_info, eval_summary, new_run_dir, seed_keys
 
     expert = expert if expert is not None else experts.expert_data_for(config)
     path = new_run_dir(config)
@@ -115,13 +115,7 @@ def train_bc(config: TrainConfig, expert: ExpertData | None = None, log=print) -
         run=str(path),
         algo="bc",
         best_val_loss=[float(x) for x in np.asarray(result.best_val_loss)],
-        eval_return_mean=[float(x) for x in returns.mean(axis=1)],
-        eval_return_std=[float(x) for x in returns.std(axis=1)],
-        normalized_score=(
-            [experts.normalized_score(config.env, float(x)) for x in returns.mean(axis=1)]
-            if experts.has_record(config.env)
-            else None
-        ),
+        **eval_summary(config.env, returns),
         fit_s=fit_s,
         **environment_info(),
     )

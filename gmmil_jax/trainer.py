@@ -308,6 +308,21 @@ def environment_info() -> dict[str, Any]:
     )
 
 
+def eval_summary(task: str, returns: np.ndarray) -> dict[str, Any]:
+    """Per-run mean/std of evaluation returns ``[S, E]`` and, where the task has an expert
+    record, the normalised score (return − random) / (expert − random)."""
+    means = returns.mean(axis=1)
+    return dict(
+        eval_return_mean=[float(x) for x in means],
+        eval_return_std=[float(x) for x in returns.std(axis=1)],
+        normalized_score=(
+            [experts.normalized_score(task, float(x)) for x in means]
+            if experts.has_record(task)
+            else None
+        ),
+    )
+
+
 def _to_host(tree: Any) -> Any:
     return jax.tree.map(np.asarray, tree)
 
@@ -519,13 +534,7 @@ def train(
         run=str(path),
         iterations=int(np.asarray(state.iteration)[0]),
         env_steps_per_seed=int(np.asarray(state.iteration)[0]) * batch,
-        eval_return_mean=[float(x) for x in eval_returns.mean(axis=1)],
-        eval_return_std=[float(x) for x in eval_returns.std(axis=1)],
-        normalized_score=(
-            [experts.normalized_score(config.env, float(x)) for x in eval_returns.mean(axis=1)]
-            if experts.has_record(config.env)
-            else None
-        ),
+        **eval_summary(config.env, eval_returns),
         init_s=init_s,
         compile_s=compile_s,
         run_s=run_s,
