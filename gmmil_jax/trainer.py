@@ -291,9 +291,9 @@ def _git_commit() -> str | None:
             text=True,
             timeout=5,
         )
-        return out.stdout.strip() or None
+        return out.stdout.strip() or os.environ.get("GMMIL_COMMIT")
     except (OSError, subprocess.SubprocessError):
-        return None
+        return os.environ.get("GMMIL_COMMIT")
 
 
 def environment_info() -> dict[str, Any]:
