@@ -14,11 +14,12 @@ import difflib
 
 from gmmil_jax.envs.base import Env, State, TaskSpec, check_action
 from gmmil_jax.envs.classic import CLASSIC_TASKS
+from gmmil_jax.envs.mujoco import MUJOCO_TASKS, make_brax_task
 from gmmil_jax.envs.wrappers import BatchedEnv
 
 __all__ = ["Env", "State", "TaskSpec", "BatchedEnv", "check_action", "make", "make_raw", "names", "spec"]
 
-_REGISTRY = dict(CLASSIC_TASKS)
+_REGISTRY = dict(CLASSIC_TASKS, **MUJOCO_TASKS)
 
 
 def names() -> list[str]:
@@ -39,7 +40,12 @@ def _lookup(name: str):
 
 
 def make_raw(name: str) -> Env:
-    """The single-environment task, without time limit or auto-reset."""
+    """The single-environment task, without time limit or auto-reset.
+
+    ``"brax:<name>"`` wraps brax's own MJX environment ``<name>`` (brax semantics).
+    """
+    if name.startswith("brax:"):
+        return make_brax_task(name[len("brax:"):])
     return _lookup(name)()
 
 

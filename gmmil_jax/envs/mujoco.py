@@ -47,6 +47,16 @@ as in the XML: RK4, 50 iterations). Every other XML is used as it is. MJX comput
 float32 and MuJoCo in float64, so trajectories agree with gymnasium over one step and
 short horizons, not bit for bit over an episode (see ``tests/test_envs_mujoco.py``).
 
+Known MJX difference (ant): MJX 3.17's plane-capsule collision aligns the contact's
+tangent frame with the capsule axis projected on the floor only where that projection
+has norm >= 0.5 (capsule tilted < 60 deg), and falls back to a fixed world axis
+otherwise; MuJoCo's C engine always uses the projected axis. With pyramidal friction
+cones the friction pyramid is then rotated, so contact forces of steep capsules (ant's
+lower legs) differ from gymnasium's (one step: up to ~10% of ``qacc``). Planar models
+(hopper, walker2d, halfcheetah) are unaffected (their capsules lie in the x-z plane, and
+the pyramid is symmetric under the 90 deg rotation between the two frames); humanoid's
+feet are spheres.
+
 ``make_brax_task(name)`` wraps one of brax's own MJX environments (``brax:<name>`` in
 ``gmmil_jax.envs.make``) with a ``TaskSpec``; those follow brax's definitions, not v4.
 """
@@ -66,16 +76,16 @@ from mujoco import mjx
 from gmmil_jax.envs.base import Env, State, TaskSpec, check_action
 
 __all__ = [
-    "Reacher",
+    "MUJOCO_TASKS",
+    "Ant",
+    "BraxTask",
     "HalfCheetah",
     "Hopper",
-    "Walker2d",
-    "Ant",
     "Humanoid",
-    "MUJOCO_TASKS",
-    "BraxTask",
-    "make_brax_task",
+    "Reacher",
+    "Walker2d",
     "gymnasium_asset_path",
+    "make_brax_task",
 ]
 
 
@@ -87,14 +97,22 @@ def gymnasium_asset_path(xml_file: str) -> str:
     """
     found = importlib.util.find_spec("gymnasium")
     if found is None or not found.submodule_search_locations:
-        raise ImportError(
-            "the MuJoCo tasks load gymnasium's XML assets: install gymnasium==1.4.0"
-        )
-    root = list(found.submodule_search_locations)[0]
+        raise ImportError("the MuJoCo tasks load gymnasium's XML assets: install gymnasium==1.4.0")
+    root = next(iter(found.submodule_search_locations))
     path = os.path.join(root, "envs", "mujoco", "assets", xml_file)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"gymnasium asset {xml_file} not found at {path}")
     return path
+
+
+def _cfrc_ext(d: mjx.Data) -> jax.Array:
+    """``cfrc_ext [nbody, 6]`` (MJX keeps it, like ``cinert``, in the JAX-specific ``_impl``)."""
+    return d._impl.cfrc_ext
+
+
+def _cinert(d: mjx.Data) -> jax.Array:
+    """``cinert [nbody, 10]`` from the JAX-specific part of the data."""
+    return d._impl.cinert
 
 
 def _body_id(model: mujoco.MjModel, name: str) -> int:
@@ -108,7 +126,7 @@ class _MujocoTask(Env):
     """Shared plumbing: model loading, physics step, State construction.
 
     Subclasses set ``spec``, ``xml_file``, ``frame_skip``, ``needs_cfrc_ext`` and the hooks
-    ``_sample_qpos_qvel``, ``_obs`` and ``_reward_terminated``.
+    ``sample_qpos_qvel``, ``_obs`` and ``_reward_terminated``.
     """
 
     spec: TaskSpec
@@ -159,7 +177,9 @@ class _MujocoTask(Env):
         return int(self.mj_model.nv)
 
     # --- task hooks ----------------------------------------------------------------
-    def _sample_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def sample_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The reset distribution: ``(qpos [nq], qvel [nv])`` float32 (``reset`` = this, then
+        ``from_qpos_qvel``)."""
         raise NotImplementedError
 
     def _obs(self, d: mjx.Data) -> jax.Array:
@@ -209,7 +229,7 @@ class _MujocoTask(Env):
         )
 
     def reset(self, rng: jax.Array) -> State:
-        return self.from_qpos_qvel(*self._sample_qpos_qvel(rng))
+        return self.from_qpos_qvel(*self.sample_qpos_qvel(rng))
 
     def step(self, state: State, action: jax.Array) -> State:
         check_action(self.spec, action)
@@ -238,8 +258,13 @@ class Reacher(_MujocoTask):
     """
 
     spec = TaskSpec(
-        name="reacher", obs_dim=11, action_dim=2, discrete=False, max_episode_steps=50,
-        ends_on="never", version="v4",
+        name="reacher",
+        obs_dim=11,
+        action_dim=2,
+        discrete=False,
+        max_episode_steps=50,
+        ends_on="never",
+        version="v4",
     )
     xml_file = "reacher.xml"
     frame_skip = 2
@@ -252,7 +277,7 @@ class Reacher(_MujocoTask):
     def _tip_to_target(self, d):
         return d.xpos[self._tip] - d.xpos[self._target]
 
-    def _sample_qpos_qvel(self, key):
+    def sample_qpos_qvel(self, key):
         k_q, k_r, k_th, k_v = jax.random.split(key, 4)
         qpos = self._qpos0 + self._uniform(k_q, (self.nq,), 0.1)
         # U(±0.2)² conditioned on ‖g‖ < 0.2 is uniform on the disc: r = 0.2 √u, θ ~ U(0, 2π).
@@ -282,13 +307,18 @@ class HalfCheetah(_MujocoTask):
     """
 
     spec = TaskSpec(
-        name="halfcheetah", obs_dim=17, action_dim=6, discrete=False, max_episode_steps=1000,
-        ends_on="never", version="v4",
+        name="halfcheetah",
+        obs_dim=17,
+        action_dim=6,
+        discrete=False,
+        max_episode_steps=1000,
+        ends_on="never",
+        version="v4",
     )
     xml_file = "half_cheetah.xml"
     frame_skip = 5
 
-    def _sample_qpos_qvel(self, key):
+    def sample_qpos_qvel(self, key):
         k_q, k_v = jax.random.split(key)
         qpos = self._qpos0 + self._uniform(k_q, (self.nq,), 0.1)
         qvel = 0.1 * jax.random.normal(k_v, (self.nv,), jnp.float32)
@@ -307,7 +337,7 @@ class _PlanarWalker(_MujocoTask):
 
     frame_skip = 4
 
-    def _sample_qpos_qvel(self, key):
+    def sample_qpos_qvel(self, key):
         k_q, k_v = jax.random.split(key)
         qpos = self._qpos0 + self._uniform(k_q, (self.nq,), 5e-3)
         qvel = self._uniform(k_v, (self.nv,), 5e-3)
@@ -335,8 +365,13 @@ class Hopper(_PlanarWalker):
     """
 
     spec = TaskSpec(
-        name="hopper", obs_dim=11, action_dim=3, discrete=False, max_episode_steps=1000,
-        ends_on="failure", version="v4",
+        name="hopper",
+        obs_dim=11,
+        action_dim=3,
+        discrete=False,
+        max_episode_steps=1000,
+        ends_on="failure",
+        version="v4",
     )
     xml_file = "hopper.xml"
 
@@ -344,10 +379,7 @@ class Hopper(_PlanarWalker):
         state = jnp.concatenate([d.qpos[2:], d.qvel])
         z, angle = d.qpos[1], d.qpos[2]
         return (
-            jnp.all((state > -100.0) & (state < 100.0))
-            & (z > 0.7)
-            & (angle > -0.2)
-            & (angle < 0.2)
+            jnp.all((state > -100.0) & (state < 100.0)) & (z > 0.7) & (angle > -0.2) & (angle < 0.2)
         )
 
 
@@ -359,8 +391,13 @@ class Walker2d(_PlanarWalker):
     """
 
     spec = TaskSpec(
-        name="walker2d", obs_dim=17, action_dim=6, discrete=False, max_episode_steps=1000,
-        ends_on="failure", version="v4",
+        name="walker2d",
+        obs_dim=17,
+        action_dim=6,
+        discrete=False,
+        max_episode_steps=1000,
+        ends_on="failure",
+        version="v4",
     )
     xml_file = "walker2d.xml"
 
@@ -376,11 +413,19 @@ class Ant(_MujocoTask):
     ``Δx_torso/dt + 1 − 0.5‖a‖² − 5e-4‖clip(cfrc_ext, ±1)‖²`` with the torso's ``xpos``
     (``dt = 0.05``, 5 RK4 steps of 0.01 s). Healthy iff ``q`` and ``q̇`` are finite and
     ``0.2 ≤ q[2] ≤ 1`` (inclusive). Reset ``q = q0 + U(±0.1)``, ``q̇ = 0.1 N(0, 1)``.
+
+    Contacts of steeply tilted legs differ from gymnasium's through MJX's plane-capsule
+    contact frame (see the module docstring).
     """
 
     spec = TaskSpec(
-        name="ant", obs_dim=111, action_dim=8, discrete=False, max_episode_steps=1000,
-        ends_on="failure", version="v4",
+        name="ant",
+        obs_dim=111,
+        action_dim=8,
+        discrete=False,
+        max_episode_steps=1000,
+        ends_on="failure",
+        version="v4",
     )
     xml_file = "ant.xml"
     frame_skip = 5
@@ -390,14 +435,14 @@ class Ant(_MujocoTask):
         super().__init__()
         self._torso = _body_id(self.mj_model, "torso")
 
-    def _sample_qpos_qvel(self, key):
+    def sample_qpos_qvel(self, key):
         k_q, k_v = jax.random.split(key)
         qpos = self._qpos0 + self._uniform(k_q, (self.nq,), 0.1)
         qvel = 0.1 * jax.random.normal(k_v, (self.nv,), jnp.float32)
         return qpos, qvel
 
     def _contact_forces(self, d):
-        return jnp.clip(d.cfrc_ext, -1.0, 1.0)
+        return jnp.clip(_cfrc_ext(d), -1.0, 1.0)
 
     def _obs(self, d):
         return jnp.concatenate([d.qpos[2:], d.qvel, self._contact_forces(d).ravel()])
@@ -409,7 +454,10 @@ class Ant(_MujocoTask):
         reward = forward + 1.0 - ctrl_cost - contact_cost
         z = d1.qpos[2]
         healthy = (
-            jnp.all(jnp.isfinite(d1.qpos)) & jnp.all(jnp.isfinite(d1.qvel)) & (z >= 0.2) & (z <= 1.0)
+            jnp.all(jnp.isfinite(d1.qpos))
+            & jnp.all(jnp.isfinite(d1.qvel))
+            & (z >= 0.2)
+            & (z <= 1.0)
         )
         return reward, ~healthy
 
@@ -426,8 +474,15 @@ class Humanoid(_MujocoTask):
     """
 
     spec = TaskSpec(
-        name="humanoid", obs_dim=376, action_dim=17, discrete=False, max_episode_steps=1000,
-        ends_on="failure", version="v4", action_low=-0.4, action_high=0.4,
+        name="humanoid",
+        obs_dim=376,
+        action_dim=17,
+        discrete=False,
+        max_episode_steps=1000,
+        ends_on="failure",
+        version="v4",
+        action_low=-0.4,
+        action_high=0.4,
     )
     xml_file = "humanoid.xml"
     frame_skip = 5
@@ -441,7 +496,7 @@ class Humanoid(_MujocoTask):
     def _configure(self, model):
         model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
 
-    def _sample_qpos_qvel(self, key):
+    def sample_qpos_qvel(self, key):
         k_q, k_v = jax.random.split(key)
         qpos = self._qpos0 + self._uniform(k_q, (self.nq,), 1e-2)
         qvel = self._uniform(k_v, (self.nv,), 1e-2)
@@ -452,10 +507,10 @@ class Humanoid(_MujocoTask):
             [
                 d.qpos[2:],
                 d.qvel,
-                d.cinert.ravel(),
+                _cinert(d).ravel(),
                 d.cvel.ravel(),
                 d.qfrc_actuator,
-                d.cfrc_ext.ravel(),
+                _cfrc_ext(d).ravel(),
             ]
         )
 
@@ -480,7 +535,7 @@ MUJOCO_TASKS: dict[str, type[_MujocoTask]] = {
 
 
 # ----------------------------------------------------------------------------- brax
-_BRAX_NEVER_ENDS = {"halfcheetah", "reacher", "pusher", "swimmer"}
+_BRAX_NEVER_ENDS = {"halfcheetah", "humanoidstandup", "reacher", "pusher", "swimmer"}
 
 
 def _strong(tree):
@@ -501,12 +556,16 @@ class BraxTask(Env):
 
         self.env = brax_envs.get_environment(name, backend="mjx")
         ranges = np.asarray(self.env.sys.actuator_ctrlrange, dtype=np.float64)
-        low, high = (float(ranges[:, 0].min()), float(ranges[:, 1].max())) if ranges.size else (-1.0, 1.0)
+        low, high = (
+            (float(ranges[:, 0].min()), float(ranges[:, 1].max())) if ranges.size else (-1.0, 1.0)
+        )
         if low >= high:
             low, high = -1.0, 1.0
+        # brax's observation_size runs an eager (uncompiled, slow) reset; trace one instead
+        obs_dim = jax.eval_shape(self.env.reset, jax.random.key(0)).obs.shape[-1]
         self.spec = TaskSpec(
             name=f"brax:{name}",
-            obs_dim=int(self.env.observation_size),
+            obs_dim=int(obs_dim),
             action_dim=int(self.env.action_size),
             discrete=False,
             max_episode_steps=1000,
