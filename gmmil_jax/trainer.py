@@ -327,11 +327,13 @@ def _to_host(tree: Any) -> Any:
     return jax.tree.map(np.asarray, tree)
 
 
-def _first_bad_quantity(state_host: Any, metrics_host: dict[str, np.ndarray]) -> str | None:
-    """Name of the first non-finite quantity among params and losses, else None."""
+def _first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) -> str | None:
+    """Name of the first non-finite quantity among params and losses, else None.
+
+    Only the parameters come to the host (not the environment state)."""
     checks = {
-        "policy parameters": state_host.policy_params,
-        "value parameters": state_host.value.params,
+        "policy parameters": _to_host(state.policy_params),
+        "value parameters": _to_host(state.value.params),
     }
     for name, tree in checks.items():
         if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(tree)):
@@ -485,11 +487,10 @@ def train(
         tc = time.perf_counter()
         state, metrics = compiled_chunk(state)
         metrics = _to_host(metrics)
-        host_state = _to_host(state)
         dt = time.perf_counter() - tc
         run_s += dt
         it = (c + 1) * trainer.chunk_size
-        bad = _first_bad_quantity(host_state, metrics)
+        bad = _first_bad_quantity(state, metrics)
         if bad is not None:
             last = checkpoints.latest_step(ckpt_dir)
             raise TrainingDivergedError(

@@ -17,7 +17,17 @@ from gmmil_jax.envs.classic import CLASSIC_TASKS
 from gmmil_jax.envs.mujoco import MUJOCO_TASKS, make_brax_task
 from gmmil_jax.envs.wrappers import BatchedEnv
 
-__all__ = ["Env", "State", "TaskSpec", "BatchedEnv", "check_action", "make", "make_raw", "names", "spec"]
+__all__ = [
+    "Env",
+    "State",
+    "TaskSpec",
+    "BatchedEnv",
+    "check_action",
+    "make",
+    "make_raw",
+    "names",
+    "spec",
+]
 
 _REGISTRY = dict(CLASSIC_TASKS, **MUJOCO_TASKS)
 
@@ -45,7 +55,7 @@ def make_raw(name: str) -> Env:
     ``"brax:<name>"`` wraps brax's own MJX environment ``<name>`` (brax semantics).
     """
     if name.startswith("brax:"):
-        return make_brax_task(name[len("brax:"):])
+        return make_brax_task(name[len("brax:") :])
     return _lookup(name)()
 
 

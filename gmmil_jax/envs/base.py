@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-__all__ = ["Env", "State", "TaskSpec", "check_action"]
+__all__ = ["Env", "State", "TaskEnv", "TaskSpec", "check_action"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +44,25 @@ class TaskSpec:
     """Lower bound of continuous actions (ignored for discrete tasks)."""
     action_high: float = 1.0
     """Upper bound of continuous actions (ignored for discrete tasks)."""
+
+
+class TaskEnv(Env):
+    """A brax ``Env`` whose sizes come from its ``spec``; ``backend_name`` names the physics."""
+
+    spec: TaskSpec
+    backend_name: str = "jax"
+
+    @property
+    def observation_size(self) -> int:
+        return self.spec.obs_dim
+
+    @property
+    def action_size(self) -> int:
+        return self.spec.action_dim
+
+    @property
+    def backend(self) -> str:
+        return self.backend_name
 
 
 def check_action(spec: TaskSpec, action: jax.Array) -> None:

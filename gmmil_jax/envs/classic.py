@@ -53,27 +53,15 @@ import math
 import jax
 import jax.numpy as jnp
 
-from gmmil_jax.envs.base import Env, State, TaskSpec, check_action
+from gmmil_jax.envs.base import State, TaskEnv, TaskSpec, check_action
 
 __all__ = ["CartPole", "Acrobot", "MountainCar", "CLASSIC_TASKS"]
 
 
-class _ClassicEnv(Env):
+class _ClassicEnv(TaskEnv):
     """Shared plumbing: sizes, backend, State construction."""
 
     spec: TaskSpec
-
-    @property
-    def observation_size(self) -> int:
-        return self.spec.obs_dim
-
-    @property
-    def action_size(self) -> int:
-        return self.spec.action_dim
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
     # --- task-specific hooks -------------------------------------------------------
     def _sample_state(self, key: jax.Array) -> jax.Array:

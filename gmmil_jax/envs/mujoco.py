@@ -73,7 +73,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from gmmil_jax.envs.base import Env, State, TaskSpec, check_action
+from gmmil_jax.envs.base import State, TaskEnv, TaskSpec, check_action
 
 __all__ = [
     "MUJOCO_TASKS",
@@ -122,7 +122,7 @@ def _body_id(model: mujoco.MjModel, name: str) -> int:
     return int(i)
 
 
-class _MujocoTask(Env):
+class _MujocoTask(TaskEnv):
     """Shared plumbing: model loading, physics step, State construction.
 
     Subclasses set ``spec``, ``xml_file``, ``frame_skip``, ``needs_cfrc_ext`` and the hooks
@@ -156,17 +156,7 @@ class _MujocoTask(Env):
         """Hook to adapt the compiled model before it goes to MJX (humanoid: solver)."""
 
     # --- sizes ---------------------------------------------------------------------
-    @property
-    def observation_size(self) -> int:
-        return self.spec.obs_dim
-
-    @property
-    def action_size(self) -> int:
-        return self.spec.action_dim
-
-    @property
-    def backend(self) -> str:
-        return "mjx"
+    backend_name = "mjx"
 
     @property
     def nq(self) -> int:
@@ -543,7 +533,7 @@ def _strong(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, jnp.asarray(x).dtype), tree)
 
 
-class BraxTask(Env):
+class BraxTask(TaskEnv):
     """One of brax's own environments (``backend="mjx"``) behind a ``TaskSpec``.
 
     brax's definitions, not gymnasium v4 (``version="brax"``); 1000-step limit; actions
@@ -575,17 +565,7 @@ class BraxTask(Env):
             action_high=high,
         )
 
-    @property
-    def observation_size(self) -> int:
-        return self.spec.obs_dim
-
-    @property
-    def action_size(self) -> int:
-        return self.spec.action_dim
-
-    @property
-    def backend(self) -> str:
-        return "mjx"
+    backend_name = "mjx"
 
     def _typed(self, state: State) -> State:
         return state.replace(
