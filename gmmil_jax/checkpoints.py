@@ -31,9 +31,19 @@ def _manager(
     return ocp.CheckpointManager(os.fspath(Path(directory).absolute()), options=options)
 
 
+def _stored(tree: Any) -> Any:
+    """The state dict of ``tree`` with every zero-size array (orbax cannot store them; e.g.
+    ``mjx.Data.act`` of a model without activations) replaced by a one-element
+    placeholder. ``restore`` puts the target's own empty arrays back."""
+    return jax.tree.map(
+        lambda x: np.zeros((1,), np.asarray(x).dtype) if np.size(x) == 0 else np.asarray(x),
+        flax.serialization.to_state_dict(tree),
+    )
+
+
 def save(directory: Path, step: int, tree: Any, keep: int | None = None) -> None:
     """Write ``tree`` as step ``step`` under ``directory`` (keeping the newest ``keep``)."""
-    state = jax.tree.map(np.asarray, flax.serialization.to_state_dict(tree))
+    state = _stored(tree)
     with _manager(directory, keep) as mgr:
         mgr.save(step, args=ocp.args.StandardSave(state), force=True)
         mgr.wait_until_finished()
@@ -58,8 +68,7 @@ def restore(directory: Path, target: Any, step: int | None = None) -> tuple[int,
     if step is None:
         raise CheckpointError(f"no checkpoint found in {directory}")
     abstract = jax.tree.map(
-        lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype),
-        flax.serialization.to_state_dict(target),
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), _stored(target)
     )
     try:
         with _manager(directory, create=False) as mgr:
@@ -70,4 +79,7 @@ def restore(directory: Path, target: Any, step: int | None = None) -> tuple[int,
             f"checkpoint {directory}/{step} cannot be read or does not match this "
             f"configuration ({type(err).__name__}: {first[:200]})"
         ) from None
-    return step, flax.serialization.from_state_dict(target, restored)
+    full = jax.tree.map(
+        lambda t, r: t if np.size(t) == 0 else r, flax.serialization.to_state_dict(target), restored
+    )
+    return step, flax.serialization.from_state_dict(target, full)

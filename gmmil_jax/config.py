@@ -114,6 +114,10 @@ class TrainConfig:
     """Demonstration file (.npz); default: the shipped expert's."""
     updates_per_batch: int = 1
     """TRPO updates per batch of trajectories (importance-weighted after the first; 5 for gmmil-is)."""
+    obs_norm: Literal["fixed", "running"] = "fixed"
+    """Observation standardisation: 'fixed' (the expert data's statistics, or the initial policy's for true-reward) or 'running' (merged from every batch; true-reward only, for MuJoCo experts)."""
+    max_minutes: Optional[float] = None
+    """Stop after the first chunk that ends past this many minutes of training (compile excluded); the iterations reached are recorded."""
     shaping: Optional[str] = None
     """Potential-based shaping of the true reward (e.g. 'mountaincar-energy'); for training experts."""
     seed: int = 0
@@ -175,6 +179,19 @@ _PRESETS: dict[str, dict[str, Any]] = {
     "cartpole": dict(num_envs=50, rollout_length=100, iterations=300, subsample=10),
     "acrobot": dict(num_envs=50, rollout_length=100, iterations=300, subsample=5),
     "mountaincar": dict(num_envs=50, rollout_length=100, iterations=300, subsample=5),
+    # MuJoCo: 50,000 pairs per iteration (1,000 envs × 50 steps, episodes continue across
+    # iterations); reacher 200 iterations on all pairs, locomotion 500 and every 20th pair,
+    # humanoid 1,500.
+    "reacher": dict(num_envs=1000, rollout_length=50, iterations=200, subsample=1, num_trajs=18),
+    "halfcheetah": dict(
+        num_envs=1000, rollout_length=50, iterations=500, subsample=20, num_trajs=25
+    ),
+    "hopper": dict(num_envs=1000, rollout_length=50, iterations=500, subsample=20, num_trajs=25),
+    "walker2d": dict(num_envs=1000, rollout_length=50, iterations=500, subsample=20, num_trajs=25),
+    "ant": dict(num_envs=1000, rollout_length=50, iterations=500, subsample=20, num_trajs=25),
+    "humanoid": dict(
+        num_envs=1000, rollout_length=50, iterations=1500, subsample=20, num_trajs=240
+    ),
 }
 
 _ALGO_PRESETS: dict[str, dict[str, Any]] = {
@@ -342,6 +359,15 @@ def validate(config: TrainConfig) -> None:
         raise ValueError("learning rates must be positive")
     if not 0.0 < config.bc.train_fraction < 1.0:
         raise ValueError(f"--bc.train-fraction must be in (0, 1), got {config.bc.train_fraction}")
+    if config.obs_norm not in ("fixed", "running"):
+        raise ValueError(f"--obs-norm must be 'fixed' or 'running', got {config.obs_norm!r}")
+    if config.obs_norm == "running" and config.algo != "true-reward":
+        raise ValueError(
+            "--obs-norm running is for true-reward training only; imitation standardises "
+            "with the expert data's statistics"
+        )
+    if config.max_minutes is not None and config.max_minutes <= 0:
+        raise ValueError(f"--max-minutes must be positive, got {config.max_minutes}")
     if config.algo == "true-reward" and config.updates_per_batch != 1:
         raise ValueError("--updates-per-batch > 1 needs an imitation cost (it reuses a batch)")
     if any(w <= 0 for w in config.policy_hidden + config.value_hidden + config.gail.hidden):

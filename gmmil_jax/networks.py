@@ -164,6 +164,40 @@ class ObsStats:
         return cls(jnp.mean(x, 0), jnp.maximum(jnp.std(x, 0), min_std))
 
 
+@flax.struct.dataclass
+class RunningMoments:
+    """Running mean and variance of observations, merged batch by batch (Chan et al.).
+
+    ``count`` is a float32 scalar; ``mean, var: [obs_dim]``. ``update(x [..., obs_dim])``
+    merges a batch: with n = count, m = batch size, δ = mean_b − mean,
+    mean' = mean + δ·m/(n+m), var' = (n·var + m·var_b + δ²·n·m/(n+m)) / (n+m).
+    """
+
+    count: jax.Array
+    mean: jax.Array
+    var: jax.Array
+
+    @classmethod
+    def empty(cls, obs_dim: int) -> "RunningMoments":
+        return cls(
+            jnp.float32(0.0), jnp.zeros(obs_dim, jnp.float32), jnp.ones(obs_dim, jnp.float32)
+        )
+
+    def update(self, x: jax.Array) -> "RunningMoments":
+        x = jnp.reshape(x, (-1, x.shape[-1]))
+        m = jnp.float32(x.shape[0])
+        mean_b, var_b = jnp.mean(x, 0), jnp.var(x, 0)
+        n = self.count
+        total = n + m
+        delta = mean_b - self.mean
+        mean = self.mean + delta * m / total
+        var = (n * self.var + m * var_b + delta**2 * n * m / total) / total
+        return RunningMoments(total, mean, var)
+
+    def stats(self, min_std: float = 1e-6) -> ObsStats:
+        return ObsStats(self.mean, jnp.maximum(jnp.sqrt(self.var), min_std))
+
+
 def standardize(obs: jax.Array, stats: ObsStats) -> jax.Array:
     """(obs − mean) / std, broadcast over leading axes of ``obs [..., obs_dim]``."""
     return (obs - stats.mean) / stats.std

@@ -18,8 +18,8 @@ from pathlib import Path
 
 from gmmil_jax import checkpoints, data, envs
 from gmmil_jax.bc import train_bc
-from gmmil_jax.experts import ExpertError
 from gmmil_jax.config import TrainConfig, add_config_arguments, config_from_args, preset
+from gmmil_jax.experts import ExpertError
 from gmmil_jax.trainer import RunFolderError, TrainingDivergedError, latest_run, train
 
 

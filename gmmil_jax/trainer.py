@@ -30,7 +30,7 @@ from gmmil_jax import checkpoints, costs, envs, experts
 from gmmil_jax.config import TrainConfig, from_dict, to_dict, validate
 from gmmil_jax.costs.features import weighted_stats
 from gmmil_jax.data import ExpertData
-from gmmil_jax.networks import ObsStats, make_policy, make_value
+from gmmil_jax.networks import ObsStats, RunningMoments, make_policy, make_value
 from gmmil_jax.rollout import Transition, evaluate, policy_act_fn, rollout
 from gmmil_jax.trpo import (
     ValueState,
@@ -53,6 +53,8 @@ class TrainState:
     cost_state: Any
     env_state: envs.State
     obs_stats: ObsStats
+    obs_moments: RunningMoments
+    """Running observation moments (``config.obs_norm == 'running'``; else unused)."""
     key: jax.Array
     iteration: jax.Array
 
@@ -118,6 +120,10 @@ class Trainer:
                 cfg.rollout_length,
             )
             stats = ObsStats.from_data(probe.obs)
+        moments = RunningMoments.empty(self.spec.obs_dim)
+        if cfg.obs_norm == "running":
+            moments = moments.update(probe.obs)
+            stats = moments.stats()
         env_state, first = rollout(
             self.env, self.policy, policy_params, stats, env_state, k_roll, cfg.rollout_length
         )
@@ -127,6 +133,7 @@ class Trainer:
             cost_state=self.cost.init(k_cost, expert, first),
             env_state=env_state,
             obs_stats=stats,
+            obs_moments=moments,
             key=key,
             iteration=jnp.int32(0),
         )
@@ -231,6 +238,10 @@ class Trainer:
         new_state = state.replace(
             cost_state=cost_state, env_state=env_state, key=key, iteration=state.iteration + 1
         )
+        if cfg.obs_norm == "running":
+            # After the update, so that the step above saw the statistics that sampled the batch.
+            moments = state.obs_moments.update(batch.obs)
+            new_state = new_state.replace(obs_moments=moments, obs_stats=moments.stats())
         return new_state, metrics
 
     def chunk_one(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -429,19 +440,23 @@ def train(
     expert: ExpertData | None = None,
     log: Callable[[str], None] = print,
     stop_after_chunks: int | None = None,
+    max_minutes: float | None = None,
 ) -> TrainResult:
     """Train ``config.num_seeds`` runs to ``config.iterations``, resumably.
 
     Writes ``<run_dir>/<name>/{config.json, metrics.jsonl, summary.json, checkpoints/}``.
     With ``resume`` (a run folder), restores its newest checkpoint, drops metric rows
     written after it, and continues; the result equals that of an uninterrupted run.
-    ``stop_after_chunks`` ends early (as if killed) for tests.
+    ``stop_after_chunks`` ends early (as if killed) for tests; ``max_minutes`` replaces
+    ``config.max_minutes`` (the one setting a resumed run may change: its wall budget).
     """
     if resume is not None:
         path = Path(resume)
         config = load_run_config(path)  # a run continues with the config it started with
     else:
         path = None
+    if max_minutes is not None:
+        config = dataclasses.replace(config, max_minutes=max_minutes)
     # Bad options fail here, before anything is written.
     validate(config)
     cost = cost if cost is not None else costs.from_config(config)
@@ -527,6 +542,10 @@ def train(
                 line += f"  score {score:.2f}"
         log(line)
         if stop_after_chunks is not None and c + 1 - done_chunks >= stop_after_chunks:
+            break
+        if config.max_minutes is not None and run_s > 60.0 * config.max_minutes and not last_chunk:
+            log(f"stopping at iteration {it}: past --max-minutes {config.max_minutes:g}")
+            eval_returns = None if not evaluate_now else eval_returns
             break
 
     if eval_returns is None:

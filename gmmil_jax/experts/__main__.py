@@ -9,6 +9,7 @@ show   the shipped experts and their returns.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -31,7 +32,13 @@ from gmmil_jax.experts import (
 )
 from gmmil_jax.networks import make_policy
 from gmmil_jax.rollout import policy_act_fn
-from gmmil_jax.trainer import RunFolderError, TrainingDivergedError, environment_info, train
+from gmmil_jax.trainer import (
+    RunFolderError,
+    TrainingDivergedError,
+    environment_info,
+    load_run_config,
+    train,
+)
 
 # Expert training settings per task (the protocol's batch; more iterations where needed).
 EXPERT_SETTINGS = {
@@ -41,27 +48,52 @@ EXPERT_SETTINGS = {
     # energy potential (policy-invariant shaping) makes it dense. See costs.shaped_true_reward.
     "mountaincar": dict(iterations=300, shaping="mountaincar-energy"),
 }
+# MuJoCo experts: the protocol's 50,000-pair batch, running observation statistics (the
+# state distribution moves far from the initial policy's), as many iterations as the
+# wall budget (--max-minutes) allows; evaluated every 4 chunks.
+for _task in ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid"):
+    EXPERT_SETTINGS[_task] = dict(iterations=5000, obs_norm="running", eval_every=4)
 
 
 def cmd_train(args: argparse.Namespace) -> None:
     out = Path(args.out) if args.out else expert_dir(args.env)
     if (out / "expert.json").exists() and not args.force:
         raise ExpertError(f"{out} already holds an expert; pass --force to replace it")
-    overrides = dict(EXPERT_SETTINGS.get(args.env, {}))
-    if args.iterations:
-        overrides["iterations"] = args.iterations
-    config = preset(
-        args.env,
-        algo="true-reward",
-        num_seeds=args.num_seeds,
-        seed=args.seed,
-        run_dir=args.run_dir,
-        name=f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}",
-        **overrides,
-    )
-    t0 = time.perf_counter()
-    result = train(config)
-    wall = time.perf_counter() - t0
+    previous_s = 0.0
+    if args.resume:
+        run = Path(args.resume)
+        summary = run / "summary.json"
+        if summary.is_file():  # training time of the earlier sessions of this run
+            previous_s = float(json.loads(summary.read_text()).get("train_wall_s", 0.0))
+        t0 = time.perf_counter()
+        result = train(None, resume=run, max_minutes=args.max_minutes)
+        config = load_run_config(run)
+    else:
+        overrides = dict(EXPERT_SETTINGS.get(args.env, {}))
+        if args.iterations:
+            overrides["iterations"] = args.iterations
+        if args.max_minutes:
+            overrides["max_minutes"] = args.max_minutes
+        for name in ("num_envs", "rollout_length", "eval_episodes"):
+            if getattr(args, name):
+                overrides[name] = getattr(args, name)
+        config = preset(
+            args.env,
+            algo="true-reward",
+            num_seeds=args.num_seeds,
+            seed=args.seed,
+            run_dir=args.run_dir,
+            name=f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}",
+            **overrides,
+        )
+        t0 = time.perf_counter()
+        result = train(config)
+    if config.env != args.env:
+        raise ExpertError(f"run {args.resume} trains '{config.env}', not '{args.env}'")
+    wall = previous_s + time.perf_counter() - t0
+    summary_file = result.run_dir / "summary.json"
+    summary = dict(json.loads(summary_file.read_text()), train_wall_s=wall)
+    summary_file.write_text(json.dumps(summary, indent=2))
     per_seed = result.eval_returns.mean(axis=1)
     best = int(np.argmax(per_seed))
     trainer_state = jax.tree.map(lambda x: x[best], result.state)
@@ -74,11 +106,14 @@ def cmd_train(args: argparse.Namespace) -> None:
         eval_return=dict(
             mean=float(returns.mean()), std=float(returns.std()), episodes=50, sampling="stochastic"
         ),
-        random_return=random_policy_return(args.env),
+        random_return=random_policy_return(args.env, episodes=args.random_episodes),
         seed_eval_returns=[float(x) for x in per_seed],
         chosen_seed=config.seed + best,
         train_config=to_dict(config),
-        env_steps_per_seed=config.iterations * config.batch_size,
+        iterations=result.summary["iterations"],
+        env_steps_per_seed=result.summary["env_steps_per_seed"],
+        curve=training_curve(result.run_dir / "metrics.jsonl"),
+        run=str(result.run_dir),
         wall_time_s=wall,
         compile_s=result.summary["compile_s"],
         environment=environment_info(),
@@ -87,8 +122,20 @@ def cmd_train(args: argparse.Namespace) -> None:
     print(
         f"saved expert of {args.env} to {out}: return {returns.mean():.1f} ± {returns.std():.1f} "
         f"(random {info['random_return']['mean']:.1f}), {wall:.0f} s, "
-        f"{config.iterations * config.batch_size:,} env steps per seed"
+        f"{info['env_steps_per_seed']:,} env steps per seed"
     )
+
+
+def training_curve(metrics_file: Path) -> dict[str, list]:
+    """Iteration, mean train return and per-seed eval return of every evaluated chunk."""
+    curve: dict[str, list] = dict(iteration=[], train_return=[], eval_return=[])
+    for line in metrics_file.read_text().splitlines():
+        row = json.loads(line)
+        if "eval_return" in row:
+            curve["iteration"].append(row["iteration"])
+            curve["train_return"].append(row.get("train_return"))
+            curve["eval_return"].append(row["eval_return"])
+    return curve
 
 
 def cmd_demos(args: argparse.Namespace) -> None:
@@ -134,7 +181,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--iterations", type=int, default=None, help="override the task's expert iterations"
     )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall budget for training (compile excluded)",
+    )
+    p.add_argument("--num-envs", type=int, default=None, help="override environments per seed")
+    p.add_argument("--rollout-length", type=int, default=None, help="override steps per iteration")
+    p.add_argument("--eval-episodes", type=int, default=None, help="override evaluation episodes")
+    p.add_argument(
+        "--random-episodes", type=int, default=1000, help="episodes of the random policy measured"
+    )
     p.add_argument("--run-dir", default="runs", help="where the training run folder goes")
+    p.add_argument("--resume", default=None, help="continue this expert run folder, then save")
     p.add_argument("--out", default=None, help=f"expert folder (default {EXPERTS_DIR}/<task>)")
     p.add_argument("--force", action="store_true", help="replace an existing expert")
     p.set_defaults(func=cmd_train)

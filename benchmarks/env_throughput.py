@@ -1,0 +1,175 @@
+"""Env steps/s of our batched MuJoCo tasks beside raw ``mjx.step`` (the simulator's ceiling).
+
+    python benchmarks/env_throughput.py --env hopper humanoid --num-envs 1000 4000 8000
+
+For each task and batch B, after compilation, times T steps under ``lax.scan`` with
+uniformly random actions in the task's control range (a task's scans compile side by side
+in threads, then run one at a time):
+
+- ``ours``: ``envs.make(task, B).step`` — physics, observation, reward, termination,
+  time limit and auto-reset, i.e. what the trainer's rollout calls;
+- ``raw``: ``vmap`` of ``frame_skip`` × ``mjx.step`` on the same ``mjx.Model`` (same
+  solver settings, same frame skip), ctrl set to the action and nothing else.
+
+``ours / raw`` is the fraction of the simulator's ceiling the task wrapper keeps. One
+JSON file per device under ``--out`` with device, versions, commit, compile times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import time
+from pathlib import Path
+
+import jax
+from mujoco import mjx
+
+from gmmil_jax import envs
+from gmmil_jax.trainer import environment_info
+
+MUJOCO_TASKS = ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
+
+
+def _time_compiled(compiled, *args, repeats: int) -> float:
+    """Best wall seconds of ``repeats`` calls (after one warm-up call)."""
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _compile(fn, *args) -> tuple[object, float]:
+    t = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    return compiled, time.perf_counter() - t
+
+
+def _random_actions(key: jax.Array, spec: envs.TaskSpec, batch: int) -> jax.Array:
+    """Uniform actions ``[batch, action_dim]`` in the task's control range."""
+    return jax.random.uniform(
+        key, (batch, spec.action_dim), minval=spec.action_low, maxval=spec.action_high
+    )
+
+
+def build_task(task: str, num_envs: int, length: int) -> dict:
+    """The two jitted scans of one (task, batch) and their arguments."""
+    env = envs.make(task, num_envs=num_envs)
+    raw_task = envs.make_raw(task)
+    spec = env.spec
+
+    @jax.jit
+    def ours(state, key):
+        def step(s, k):
+            s = env.step(s, _random_actions(k, spec, num_envs))
+            return s, s.reward.sum()
+
+        return jax.lax.scan(step, state, jax.random.split(key, length))
+
+    model = raw_task.mjx_model
+    frame_skip = raw_task.frame_skip
+
+    @jax.jit
+    def raw(data, key):
+        def one(d, a):
+            d = d.replace(ctrl=a)
+            return jax.lax.fori_loop(0, frame_skip, lambda _, d: mjx.step(model, d), d)
+
+        def step(d, k):
+            d = jax.vmap(one)(d, _random_actions(k, spec, num_envs))
+            return d, d.qpos[:, 0].sum()
+
+        return jax.lax.scan(step, data, jax.random.split(key, length))
+
+    state = env.reset(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    return dict(
+        task=task,
+        num_envs=num_envs,
+        length=length,
+        frame_skip=frame_skip,
+        solver=str(raw_task.mj_model.opt.solver),
+        ours=(ours, (state, key)),
+        raw=(raw, (state.pipeline_state, key)),
+    )
+
+
+def compile_all(jobs: list[dict], threads: int) -> None:
+    """Compile every scan, ``threads`` at a time (XLA compiles outside the GIL)."""
+    work = [(job, kind) for job in jobs for kind in ("ours", "raw")]
+
+    def one(item):
+        job, kind = item
+        fn, args = job[kind]
+        job[kind + "_compiled"], job[kind + "_compile_s"] = _compile(fn, *args)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
+        list(pool.map(one, work))
+
+
+def time_job(job: dict, repeats: int) -> dict:
+    steps = job["num_envs"] * job["length"]
+    t_ours = _time_compiled(job["ours_compiled"], *job["ours"][1], repeats=repeats)
+    t_raw = _time_compiled(job["raw_compiled"], *job["raw"][1], repeats=repeats)
+    return dict(
+        task=job["task"],
+        num_envs=job["num_envs"],
+        steps_timed=steps,
+        frame_skip=job["frame_skip"],
+        solver=job["solver"],
+        ours=dict(compile_s=job["ours_compile_s"], seconds=t_ours, steps_per_s=steps / t_ours),
+        raw_mjx=dict(compile_s=job["raw_compile_s"], seconds=t_raw, steps_per_s=steps / t_raw),
+        ours_over_raw=t_raw / t_ours,
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--env", nargs="+", default=list(MUJOCO_TASKS), help="tasks")
+    p.add_argument(
+        "--num-envs", type=int, nargs="+", default=[1000, 4000, 8000], help="batch sizes"
+    )
+    p.add_argument("--length", type=int, default=100, help="steps T per timed scan")
+    p.add_argument("--repeats", type=int, default=2, help="timed repeats (best kept)")
+    p.add_argument("--compile-threads", type=int, default=6, help="scans compiled at once")
+    p.add_argument("--out", default="benchmarks/results", help="output folder")
+    args = p.parse_args()
+    info = environment_info()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = info["device"].replace(":", "-").replace(" ", "_")
+    path = out / f"env-throughput-{device}.json"
+    results = []
+    for task in args.env:
+        # One task at a time: its batch sizes compile side by side, then run one by one.
+        jobs = [build_task(task, b, args.length) for b in args.num_envs]
+        t = time.perf_counter()
+        compile_all(jobs, args.compile_threads)
+        print(
+            f"{task}: compiled {2 * len(jobs)} scans in {time.perf_counter() - t:.1f} s", flush=True
+        )
+        for job in jobs:
+            r = time_job(job, args.repeats)
+            results.append(r)
+            print(
+                f"{task:<12} B={r['num_envs']:<6} ours {r['ours']['steps_per_s']:>12,.0f} steps/s   "
+                f"raw mjx.step {r['raw_mjx']['steps_per_s']:>12,.0f} steps/s   "
+                f"ours/raw {r['ours_over_raw']:.2f}   "
+                f"(compile {r['ours']['compile_s']:.1f} s / {r['raw_mjx']['compile_s']:.1f} s)",
+                flush=True,
+            )
+            # Written after every row, so that a cut run keeps what it measured.
+            path.write_text(
+                json.dumps(dict(environment=info, args=vars(args), results=results), indent=2)
+            )
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# One accelerator call: train MuJoCo experts on the true reward, all tasks side by side
+# (one process per task, so that their compilations overlap on the host's cores), each
+# for EXPERT_MINUTES of training; then evaluate, measure the random policy and record
+# demonstrations. Each task's expert (policy, expert.json, demos.npz when small, log)
+# comes back as $OUT/expert-<task>.tar.gz as soon as it is done.
+# With CLASSIC_TASKS="acrobot ...", experiments/sweep.py runs those tasks' SWEEP_ALGOS
+# alongside (they barely load the GPU); their JSON comes back in $OUT/classic.tar.gz.
+# Usage (device tool, repo root, carry [".whl"]):
+#   GMMIL_COMMIT=<rev> EXPERT_MINUTES=4 bash benchmarks/gpu_experts.sh hopper walker2d ...
+set -uo pipefail
+exec > >(grep --line-buffered -v warp | tee -a "$OUT/experts.log") 2>&1
+source benchmarks/device_env.sh || exit 1
+WORK=/tmp/experts
+mkdir -p "$WORK"
+
+one_task() {  # task, GPU memory fraction
+  local task=$1 log=$WORK/$1.log n=25
+  [ "$task" = humanoid ] && n=240
+  XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python3 -m gmmil_jax.experts train --env "$task" \
+    --num-seeds "${EXPERT_SEEDS:-3}" --max-minutes "${EXPERT_MINUTES:-4}" \
+    --out "$WORK/$task" --run-dir /tmp/runs >"$log" 2>&1
+  XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python3 -m gmmil_jax.experts demos --env "$task" \
+    --num-trajs $n --root "$WORK" >>"$log" 2>&1
+  cp /tmp/runs/expert-"$task"-*/metrics.jsonl "$WORK/$task/" 2>/dev/null
+  # Demonstrations over 8 MB stay behind (regenerated from the shipped policy instead).
+  find "$WORK/$task" -name demos.npz -size +8M -exec mv {} "$WORK/$task.demos.npz" \;
+  grep -v warp "$log" | tail -5 > "$WORK/$task/train.log"
+  tar czf "$OUT/expert-$task.tar.gz" -C "$WORK" "$task"
+  echo "== $task done"; tail -3 "$WORK/$task/train.log"
+}
+
+classic() {
+  mkdir -p /tmp/classic
+  for task in ${CLASSIC_TASKS:-}; do
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.08 timeout "${SWEEP_TIMEOUT:-400}" python3 experiments/sweep.py \
+      --task "$task" --seeds "${SWEEP_SEEDS:-7}" --algos ${SWEEP_ALGOS:-gmmil gmmil-is} \
+      --out /tmp/classic > "/tmp/classic/$task.log" 2>&1
+    tail -4 "/tmp/classic/$task.log"
+    tar czf "$OUT/classic.tar.gz" -C /tmp classic
+  done
+}
+[ -n "${CLASSIC_TASKS:-}" ] && classic &
+
+for task in "$@"; do
+  frac=0.12; [ "$task" = humanoid ] && frac=0.3
+  one_task "$task" "$frac" &
+done
+while wait -n; do :; done
+nvidia-smi --query-gpu=memory.used --format=csv
+ls -la "$OUT"
