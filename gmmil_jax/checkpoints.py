@@ -79,6 +79,20 @@ def restore(directory: Path, target: Any, step: int | None = None) -> tuple[int,
             f"checkpoint {directory}/{step} cannot be read or does not match this "
             f"configuration ({type(err).__name__}: {first[:200]})"
         ) from None
+    mismatched = [
+        (jax.tree_util.keystr(path), np.shape(r), a.shape)
+        for (path, a), r in zip(
+            jax.tree_util.tree_flatten_with_path(abstract)[0], jax.tree.leaves(restored)
+        )
+        if np.shape(r) != a.shape
+    ]
+    if mismatched:
+        name, stored, wanted = mismatched[0]
+        raise CheckpointError(
+            f"checkpoint {directory}/{step} does not match this configuration: {name} has "
+            f"shape {stored} there but {wanted} here (another task, network size or number "
+            "of seeds?)"
+        )
     full = jax.tree.map(
         lambda t, r: t if np.size(t) == 0 else r, flax.serialization.to_state_dict(target), restored
     )

@@ -432,6 +432,116 @@ def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:.1f}"
 
 
+def _board(path: Path):
+    """A TensorBoard writer on ``<run>/tb`` (tensorboardX), or None where it is missing."""
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(os.fspath(path / "tb"))
+
+
+def _write_board(board, rows: list[dict[str, Any]]) -> None:
+    """Seed-mean scalars of every metric row (and the evaluation where there is one)."""
+    if board is None:
+        return
+    for row in rows:
+        for name, value in row.items():
+            if isinstance(value, list) and value and np.isfinite(value).any():
+                board.add_scalar(name, float(np.nanmean(value)), row["iteration"])
+    board.flush()
+
+
+def _eta(seconds: float) -> str:
+    seconds = int(round(seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def _train_chunks(
+    config,
+    trainer,
+    compiled_chunk,
+    state,
+    path,
+    board,
+    eval_keys,
+    done_chunks,
+    log,
+    stop_after_chunks,
+):
+    """The host loop over compiled chunks: NaN guard, metrics, evaluation, checkpoint,
+    progress line. Returns ``(state, last evaluation [S, E] or None, run seconds)``."""
+    ckpt_dir = path / "checkpoints"
+    metrics_file = path / "metrics.jsonl"
+    batch = config.batch_size
+    total_chunks = config.iterations // trainer.chunk_size
+    run_s = 0.0
+    eval_returns = None
+    for c in range(done_chunks, total_chunks):
+        tc = time.perf_counter()
+        state, metrics = compiled_chunk(state)
+        metrics = _to_host(metrics)
+        dt = time.perf_counter() - tc
+        run_s += dt
+        it = (c + 1) * trainer.chunk_size
+        bad = _first_bad_quantity(state, metrics)
+        if bad is not None:
+            last = checkpoints.latest_step(ckpt_dir)
+            raise TrainingDivergedError(
+                f"non-finite {bad} in iterations {it - trainer.chunk_size + 1}..{it}; "
+                f"stopped, the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
+            )
+        rows = _rows(metrics, it - trainer.chunk_size, batch)
+        last_chunk = c == total_chunks - 1
+        evaluate_now = last_chunk or (config.eval_every and (c + 1) % config.eval_every == 0)
+        eval_returns = None
+        if evaluate_now:
+            eval_returns = np.asarray(
+                trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys))
+            )
+            rows[-1]["eval_return"] = [float(x) for x in eval_returns.mean(axis=1)]
+        try:
+            _append_jsonl(metrics_file, rows)
+            checkpoints.save(ckpt_dir, it, state, keep=config.keep_checkpoints)
+            _write_board(board, rows)
+        except OSError as err:
+            last = checkpoints.latest_step(ckpt_dir)
+            raise RunFolderError(
+                f"cannot write to {path} ({err.strerror or err}); stopped, the checkpoint at "
+                f"iteration {last} is kept; free space or fix permissions, then --resume"
+            ) from None
+        train_ret = (
+            float(np.nanmean(metrics["train_return"][:, -1]))
+            if np.isfinite(metrics["train_return"][:, -1]).any()
+            else float("nan")
+        )
+        chunks_done_now = c + 1 - done_chunks
+        eta = run_s / chunks_done_now * (total_chunks - c - 1)
+        line = (
+            f"[{config.env} {config.algo}] iter {it}/{config.iterations}  "
+            f"env steps {it * batch * config.num_seeds:,}  "
+            f"{trainer.chunk_size * batch * config.num_seeds / dt:,.0f} steps/s  "
+            f"return {_fmt(train_ret)}"
+        )
+        if "mmd2" in metrics:
+            line += f"  MMD² {float(np.mean(metrics['mmd2'][:, -1])):.4f}"
+        if evaluate_now:
+            line += f"  true return {_fmt(float(eval_returns.mean()))}"
+            if experts.has_record(config.env):
+                score = experts.normalized_score(config.env, float(eval_returns.mean()))
+                line += f"  score {score:.2f}"
+        line += f"  ETA {_eta(eta)}"
+        log(line)
+        if stop_after_chunks is not None and chunks_done_now >= stop_after_chunks:
+            break
+        if config.max_minutes is not None and run_s > 60.0 * config.max_minutes and not last_chunk:
+            log(f"stopping at iteration {it}: past --max-minutes {config.max_minutes:g}")
+            break
+    return state, eval_returns, run_s
+
+
 def train(
     config: TrainConfig,
     *,
@@ -494,60 +604,31 @@ def train(
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
 
     batch = config.batch_size
-    total_chunks = config.iterations // trainer.chunk_size
     done_chunks = start_iter // trainer.chunk_size
-    run_s = 0.0
-    eval_returns = None
-    for c in range(done_chunks, total_chunks):
-        tc = time.perf_counter()
-        state, metrics = compiled_chunk(state)
-        metrics = _to_host(metrics)
-        dt = time.perf_counter() - tc
-        run_s += dt
-        it = (c + 1) * trainer.chunk_size
-        bad = _first_bad_quantity(state, metrics)
-        if bad is not None:
-            last = checkpoints.latest_step(ckpt_dir)
-            raise TrainingDivergedError(
-                f"non-finite {bad} in iterations {it - trainer.chunk_size + 1}..{it}; "
-                f"stopped, the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
-            )
-        rows = _rows(metrics, it - trainer.chunk_size, batch)
-        last_chunk = c == total_chunks - 1
-        evaluate_now = last_chunk or (config.eval_every and (c + 1) % config.eval_every == 0)
-        if evaluate_now:
-            eval_returns = np.asarray(
-                trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys))
-            )
-            rows[-1]["eval_return"] = [float(x) for x in eval_returns.mean(axis=1)]
-        _append_jsonl(metrics_file, rows)
-        checkpoints.save(ckpt_dir, it, state, keep=config.keep_checkpoints)
-        train_ret = (
-            float(np.nanmean(metrics["train_return"][:, -1]))
-            if np.isfinite(metrics["train_return"][:, -1]).any()
-            else float("nan")
+    board = _board(path)
+    try:
+        state, eval_returns, run_s = _train_chunks(
+            config,
+            trainer,
+            compiled_chunk,
+            state,
+            path,
+            board,
+            eval_keys,
+            done_chunks,
+            log,
+            stop_after_chunks,
         )
-        line = (
-            f"[{config.env} {config.algo}] iter {it}/{config.iterations}  "
-            f"env steps {it * batch * config.num_seeds:,}  "
-            f"{trainer.chunk_size * batch * config.num_seeds / dt:,.0f} steps/s  "
-            f"return {_fmt(train_ret)}"
+    except KeyboardInterrupt:
+        last = checkpoints.latest_step(ckpt_dir)
+        log(
+            f"interrupted: {path} keeps its checkpoint at iteration {last}; continue with "
+            f"`python -m gmmil_jax.run --run-dir {path.parent} --resume {path.name}`"
         )
-        if "mmd2" in metrics:
-            line += f"  MMD² {float(np.mean(metrics['mmd2'][:, -1])):.4f}"
-        if evaluate_now:
-            line += f"  true return {_fmt(float(eval_returns.mean()))}"
-            if experts.has_record(config.env):
-                score = experts.normalized_score(config.env, float(eval_returns.mean()))
-                line += f"  score {score:.2f}"
-        log(line)
-        if stop_after_chunks is not None and c + 1 - done_chunks >= stop_after_chunks:
-            break
-        if config.max_minutes is not None and run_s > 60.0 * config.max_minutes and not last_chunk:
-            log(f"stopping at iteration {it}: past --max-minutes {config.max_minutes:g}")
-            eval_returns = None if not evaluate_now else eval_returns
-            break
-
+        raise
+    finally:
+        if board is not None:
+            board.close()
     if eval_returns is None:
         eval_returns = np.asarray(trainer.evaluate(state, eval_keys))
     summary = dict(

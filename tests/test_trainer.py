@@ -121,3 +121,94 @@ def test_trpo_solves_cartpole_on_three_seeds(tmp_path):
     result = train(config, log=lambda s: None)
     per_seed = result.eval_returns.mean(axis=1)
     assert per_seed.min() >= 195.0, per_seed
+
+
+def test_ctrl_c_run_resumes_to_the_uninterrupted_result(tmp_path):
+    """KeyboardInterrupt after the 2nd chunk's checkpoint: resume equals a run never cut."""
+    config = tiny(iterations=6, run_dir=str(tmp_path))
+    full = train(preset_replace(config, name="full"), log=lambda s: None)
+    lines = []
+
+    def interrupting_log(line):
+        lines.append(line)
+        if sum(" iter " in x for x in lines) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(preset_replace(config, name="cut"), log=interrupting_log)
+    assert "keeps its checkpoint at iteration 4" in lines[-1] and "--resume cut" in lines[-1]
+    resumed = train(config, resume=tmp_path / "cut", log=lambda s: None)
+    np.testing.assert_array_equal(full.eval_returns, resumed.eval_returns)
+    assert _rows(tmp_path / "full") == _rows(tmp_path / "cut")
+
+
+def test_disk_full_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, monkeypatch):
+    import errno
+
+    from gmmil_jax import checkpoints
+    from gmmil_jax.trainer import RunFolderError
+
+    real_save = checkpoints.save
+
+    def save(directory, step, tree, keep=None):
+        if step >= 4:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_save(directory, step, tree, keep)
+
+    monkeypatch.setattr(checkpoints, "save", save)
+    with pytest.raises(RunFolderError, match="No space left on device.*iteration 2 is kept"):
+        train(tiny(iterations=6, run_dir=str(tmp_path), name="r"), log=lambda s: None)
+    assert checkpoints.latest_step(tmp_path / "r" / "checkpoints") == 2
+
+
+def test_progress_line_has_eta_and_tensorboard_events_are_written(tmp_path):
+    lines = []
+    train(tiny(run_dir=str(tmp_path), name="r"), log=lines.append)
+    progress = [x for x in lines if " iter " in x]
+    assert progress and all(" ETA " in x for x in progress)
+    assert progress[-1].endswith("ETA 0:00")
+    events = list((tmp_path / "r" / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
+
+
+def test_max_minutes_stops_after_the_chunk_that_passes_it(tmp_path):
+    lines = []
+    result = train(
+        tiny(iterations=8, run_dir=str(tmp_path), name="r", max_minutes=1e-9), log=lines.append
+    )
+    assert result.summary["iterations"] == 2  # the first chunk, then stop
+    assert any("past --max-minutes" in x for x in lines)
+    assert result.eval_returns.shape == (1, 4)
+
+
+def test_running_observation_statistics_match_numpy():
+    """RunningMoments merged batch by batch equals the mean/var of all batches at once."""
+    from gmmil_jax.networks import RunningMoments
+
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(3.0, 2.0, size=(n, 5)).astype(np.float32) for n in (7, 1, 40)]
+    m = RunningMoments.empty(5)
+    for b in batches:
+        m = m.update(b)
+    allx = np.concatenate(batches).astype(np.float64)
+    np.testing.assert_allclose(m.mean, allx.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(m.var, allx.var(0), rtol=1e-4)
+    assert float(m.count) == len(allx)
+
+
+def test_running_obs_norm_moves_the_statistics_during_training():
+    config = tiny(obs_norm="running")
+    trainer = Trainer(config)
+    state = trainer.init(seed_keys(config))
+    before = np.asarray(state.obs_moments.count)
+    state, _ = trainer.chunk(state)
+    after = np.asarray(state.obs_moments.count)
+    np.testing.assert_array_equal(after - before, 2 * config.batch_size)
+    np.testing.assert_allclose(state.obs_stats.std, np.sqrt(state.obs_moments.var), rtol=1e-6)
+
+
+def test_running_obs_norm_is_refused_for_imitation():
+    from gmmil_jax.config import validate
+
+    with pytest.raises(ValueError, match="true-reward training only"):
+        validate(preset("cartpole", algo="gmmil", obs_norm="running"))
