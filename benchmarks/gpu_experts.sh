@@ -14,20 +14,26 @@ source benchmarks/device_env.sh || exit 1
 WORK=/tmp/experts
 mkdir -p "$WORK"
 
-one_task() {  # task, GPU memory fraction
-  local task=$1 log=$WORK/$1.log n=25
+pack() {  # task: what exists so far goes back (a cut call still returns it)
+  cp /tmp/runs/expert-"$1"-*/metrics.jsonl "$WORK/$1/" 2>/dev/null
+  # Demonstrations over 8 MB stay behind (regenerated from the shipped policy instead).
+  find "$WORK/$1" -name demos.npz -size +8M -exec mv {} "$WORK/$1.demos.npz" \;
+  tar czf "$OUT/expert-$1.tar.gz" -C "$WORK" "$1"
+}
+
+stamp() { while IFS= read -r line; do echo "$(date +%T) [$1] $line"; done; }
+
+one_task() {  # task, GPU memory fraction; its output goes to the log, prefixed
+  local task=$1 n=25
   [ "$task" = humanoid ] && n=240
   XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python3 -m gmmil_jax.experts train --env "$task" \
     --num-seeds "${EXPERT_SEEDS:-3}" --max-minutes "${EXPERT_MINUTES:-4}" \
-    --out "$WORK/$task" --run-dir /tmp/runs >"$log" 2>&1
+    --out "$WORK/$task" --run-dir /tmp/runs 2>&1 | stamp "$task"
+  pack "$task"
   XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python3 -m gmmil_jax.experts demos --env "$task" \
-    --num-trajs $n --root "$WORK" >>"$log" 2>&1
-  cp /tmp/runs/expert-"$task"-*/metrics.jsonl "$WORK/$task/" 2>/dev/null
-  # Demonstrations over 8 MB stay behind (regenerated from the shipped policy instead).
-  find "$WORK/$task" -name demos.npz -size +8M -exec mv {} "$WORK/$task.demos.npz" \;
-  grep -v warp "$log" | tail -5 > "$WORK/$task/train.log"
-  tar czf "$OUT/expert-$task.tar.gz" -C "$WORK" "$task"
-  echo "== $task done"; tail -3 "$WORK/$task/train.log"
+    --num-trajs $n --root "$WORK" 2>&1 | stamp "$task"
+  pack "$task"
+  echo "$(date +%T) == $task done"
 }
 
 classic() {

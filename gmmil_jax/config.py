@@ -16,6 +16,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import textwrap
 import types
 import typing
@@ -58,6 +59,8 @@ class ValueConfig:
 class GMMILConfig:
     """GMMIL's kernel cost (Kim & Park): witness / MMD with median-heuristic bandwidths."""
 
+    bandwidths: tuple[float, ...] = ()
+    """Fixed bandwidths σ of the Gaussians exp(−‖x−x'‖²/σ) on standardised features (empty: the median heuristic's σ₁, σ₂)."""
     bandwidth_update_every: int = 0
     """Re-estimate σ₁ (expert vs current policy) every this many iterations (0: never)."""
     median_samples: int = 2048
@@ -353,6 +356,12 @@ def validate(config: TrainConfig) -> None:
     ]:
         if value <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if any(not (b > 0 and math.isfinite(b)) for b in config.gmmil.bandwidths):
+        raise ValueError(
+            f"--gmmil.bandwidths must be positive and finite, got {list(config.gmmil.bandwidths)}"
+        )
+    if config.gmmil.bandwidths and config.gmmil.bandwidth_update_every:
+        raise ValueError("--gmmil.bandwidths fixes σ; it cannot be combined with --gmmil.bandwidth-update-every")
     if config.subsample is not None and config.subsample <= 0:
         raise ValueError(f"--subsample must be positive, got {config.subsample}")
     if config.gail.lr <= 0 or config.bc.lr <= 0 or config.value.lr <= 0:

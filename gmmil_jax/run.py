@@ -20,11 +20,24 @@ from gmmil_jax import checkpoints, data, envs
 from gmmil_jax.bc import train_bc
 from gmmil_jax.config import TrainConfig, add_config_arguments, config_from_args, preset
 from gmmil_jax.experts import ExpertError
-from gmmil_jax.trainer import RunFolderError, TrainingDivergedError, latest_run, train
+from gmmil_jax.trainer import (
+    RunFolderError,
+    TrainingDivergedError,
+    cpu_warning,
+    latest_run,
+    train,
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad flags give the one-line ``error: …`` of every other bad input (exit 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {message} (see python -m gmmil_jax.run --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="python -m gmmil_jax.run",
         description=(
             "Imitation learning inside one compiled JAX loop: GMMIL (default), GMMIL with "
@@ -62,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
             envs.spec(task)  # unknown task: one clear line before anything is built
             algo = getattr(args, "algo", TrainConfig.algo)
             config = config_from_args(TrainConfig, args, preset(task, algo=algo))
+        warning = cpu_warning(config)
+        if warning:
+            print(f"warning: {warning}", file=sys.stderr)
         if config.algo == "bc" and resume is None:
             train_bc(config)
         else:

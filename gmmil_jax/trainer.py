@@ -355,6 +355,31 @@ def _first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) 
     return None
 
 
+def cpu_warning(config: TrainConfig) -> str | None:
+    """A warning with a time estimate when a MuJoCo task is about to train on the CPU.
+
+    The estimate is env steps ÷ the task's measured CPU rate
+    (``envs.mujoco.CPU_ENV_STEPS_PER_S``, random actions, 2-core machine); the policy
+    update adds to it, so it is a lower bound.
+    """
+    from gmmil_jax.envs.mujoco import CPU_ENV_STEPS_PER_S
+
+    if jax.default_backend() != "cpu" or config.algo == "bc":
+        return None
+    rate = CPU_ENV_STEPS_PER_S.get(config.env)
+    if rate is None:
+        return None
+    steps = config.iterations * config.batch_size * config.num_seeds
+    hours = steps / rate / 3600.0
+    if hours < 0.1:
+        return None
+    return (
+        f"{config.env} on a CPU-only machine: {steps:,} env steps take at least "
+        f"{hours:.1f} h here (measured {rate:,.0f} steps/s on a 2-core CPU); use a GPU, or "
+        "fewer --iterations/--num-envs for a trial"
+    )
+
+
 def new_run_dir(config: TrainConfig) -> Path:
     """``<run_dir>/<name>``, created; refuses to reuse an existing run's folder."""
     name = config.name or f"{config.env}-{config.algo}-{time.strftime('%Y%m%d-%H%M%S')}"

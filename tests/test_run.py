@@ -146,6 +146,14 @@ def test_help_documents_every_option():
             "dataset is for task 'acrobot', not 'cartpole'",
         ),
         (["--env", "cartpole", "--demos", "/nonexistent/demos.npz"], "no dataset at"),
+        (["--env", "cartpole", "--algo", "foo"], "invalid choice: 'foo'"),
+        (["--env", "cartpole", "--num-envs", "-5"], "--num-envs must be positive"),
+        (["--env", "cartpole", "--eval-episodes", "0"], "--eval-episodes must be positive"),
+        (["--env", "cartpole", "--gmmil.bandwidths", "0"], "--gmmil.bandwidths must be positive"),
+        (["--env", "cartpole", "--gail.lr", "0"], "learning rates must be positive"),
+        (["--env", "cartpole", "--obs-norm", "running"], "true-reward training only"),
+        (["--env", "cartpole", "--max-minutes", "-1"], "--max-minutes must be positive"),
+        (["--env", "cartpole", "--num-envs", "lots"], "invalid int value: 'lots'"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, message, tmp_path):
@@ -194,3 +202,73 @@ def test_missing_checkpoint_folder(smoke_run, tmp_path):
     shutil.rmtree(tmp_path / "smoke" / "checkpoints")
     proc = run_cli("--resume", "smoke", "--run-dir", str(tmp_path))
     assert proc.returncode == 2 and "no checkpoint found" in error_lines(proc)[0]
+
+
+def _bad_npz(path, **change):
+    """The shipped cartpole demos with some arrays replaced (a hand-made bad file)."""
+    import numpy as np
+
+    src = dict(np.load("gmmil_jax/experts/cartpole/demos.npz", allow_pickle=False))
+    src.update(change)
+    np.savez(path, **src)
+    return path
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda p: _bad_npz(p, obs=_with_nan()), "contains NaN or Inf"),
+        (lambda p: p.write_bytes(b"PK\x03\x04 truncated") and p, "is corrupt"),
+        (lambda p: p.write_bytes(b"") or p, "is corrupt"),
+    ],
+    ids=["nan-in-data", "truncated-file", "empty-file"],
+)
+def test_bad_dataset_file_is_one_clear_line(make, message, tmp_path):
+    path = make(tmp_path / "demos.npz")
+    runs = tmp_path / "runs"
+    proc = run_cli("--env", "cartpole", "--demos", str(path), "--run-dir", str(runs))
+    assert proc.returncode == 2
+    errors = error_lines(proc)
+    assert len(errors) == 1 and message in errors[0], proc.stderr[-1000:]
+    assert not runs.exists() or not any(runs.iterdir())
+
+
+def _with_nan():
+    import numpy as np
+
+    obs = np.load("gmmil_jax/experts/cartpole/demos.npz")["obs"].copy()
+    obs[0, 3, 1] = np.nan
+    return obs
+
+
+def test_unwritable_run_folder(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    proc = run_cli("--env", "cartpole", "--run-dir", str(blocker / "runs"))
+    assert proc.returncode == 2
+    assert "cannot write the run folder" in error_lines(proc)[0]
+    assert blocker.read_text() == "not a folder"
+
+
+def test_resume_with_another_network_is_refused(smoke_run, tmp_path):
+    """A run folder whose checkpoint does not fit its config (edited by hand)."""
+    root, _ = smoke_run
+    shutil.copytree(root / "smoke", tmp_path / "smoke")
+    cfg_file = tmp_path / "smoke" / "config.json"
+    meta = json.loads(cfg_file.read_text())
+    meta["config"]["policy_hidden"] = [32]
+    cfg_file.write_text(json.dumps(meta))
+    before = _snapshot(tmp_path / "smoke")
+    proc = run_cli("--resume", "smoke", "--run-dir", str(tmp_path))
+    assert proc.returncode == 2
+    assert "does not match this configuration" in error_lines(proc)[0], proc.stderr[-1500:]
+    assert _snapshot(tmp_path / "smoke") == before
+
+
+def test_humanoid_on_a_cpu_warns_with_a_time_estimate():
+    from gmmil_jax.config import preset
+    from gmmil_jax.trainer import cpu_warning
+
+    warning = cpu_warning(preset("humanoid", algo="gmmil"))
+    assert warning and "humanoid on a CPU-only machine" in warning and " h here" in warning
+    assert cpu_warning(preset("cartpole", algo="gmmil")) is None

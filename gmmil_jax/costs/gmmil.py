@@ -74,6 +74,8 @@ def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
             y, None, k_med2, config.median_samples, x_weights=expert.weights
         )
         bw = jnp.stack([sigma1, sigma2])
+        if config.bandwidths:  # fixed by the user instead of the median heuristic
+            bw = jnp.asarray(config.bandwidths, jnp.float32)
         return GMMILState(
             y, expert.weights, stats, bw, expert_sum(y, expert.weights, bw), jnp.int32(0), key
         )

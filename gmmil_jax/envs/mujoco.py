@@ -79,6 +79,7 @@ __all__ = [
     "MUJOCO_TASKS",
     "Ant",
     "BraxTask",
+    "CPU_ENV_STEPS_PER_S",
     "HalfCheetah",
     "Hopper",
     "Humanoid",
@@ -521,6 +522,14 @@ MUJOCO_TASKS: dict[str, type[_MujocoTask]] = {
     "walker2d": Walker2d,
     "ant": Ant,
     "humanoid": Humanoid,
+}
+
+# Env steps/s of ``envs.make(task, 128)`` under random actions on the 2-core CPU machine
+# this project is tested on (benchmarks/env_throughput.py --num-envs 128, JSON in
+# benchmarks/results/env-throughput-cpu-cpu.json; measured while other jobs ran, so
+# conservative). Used only for the warning before a long MuJoCo run on a CPU.
+CPU_ENV_STEPS_PER_S: dict[str, float] = {
+    "reacher": 6395.0,
 }
 
 

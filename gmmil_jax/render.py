@@ -1,0 +1,491 @@
+"""Video of a trained policy: ``python -m gmmil_jax.render RUN [--out video.mp4|frames_dir]``.
+
+The run's newest checkpoint gives the policy (parameters and observation statistics of
+run ``--run-index``, default 0: the first seed); it is rolled out on the run's MuJoCo task
+with the MJX environment it was trained on (``rollout_qpos``: one compiled scan, the
+positions ``qpos`` of every step), and each step is drawn by MuJoCo's own renderer
+(``frames_from_qpos``: ``mj_forward`` at that ``qpos``, then ``mujoco.Renderer``).
+``render_frames`` is the two together. Frames are written as an MP4 when imageio and
+imageio-ffmpeg are installed, else as numbered PNGs in a folder.
+
+Headless OpenGL: MuJoCo chooses its OpenGL platform when it is first imported, from
+``MUJOCO_GL``. When that is unset and there is no X display, importing this module
+(before MuJoCo) sets ``MUJOCO_GL=egl`` if libEGL is installed, else ``osmesa`` if
+libOSMesa is; an explicit ``MUJOCO_GL`` is always honoured.
+
+Errors the user can fix (not a run folder, a classic-control task, no checkpoint, no
+OpenGL) print one line ``error: …`` and exit 2.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import sys
+
+
+def _choose_headless_gl() -> None:
+    """Set ``MUJOCO_GL`` to a headless platform where the user left it to us (see above)."""
+    if "mujoco" in sys.modules or os.environ.get("MUJOCO_GL") or os.environ.get("DISPLAY"):
+        return
+    platform = os.environ.get("PYOPENGL_PLATFORM", "").lower()
+    if platform in ("egl", "osmesa"):
+        os.environ["MUJOCO_GL"] = platform
+    elif ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
+    elif ctypes.util.find_library("OSMesa"):
+        os.environ["MUJOCO_GL"] = "osmesa"
+
+
+def _gl_problem() -> str | None:
+    """Why ``import mujoco`` would fail with the ``MUJOCO_GL`` set here, else None.
+
+    MuJoCo imports its OpenGL platform at import time, and a missing libOSMesa then fails
+    with a bare ``AttributeError`` deep in PyOpenGL."""
+    gl = os.environ.get("MUJOCO_GL", "").lower().strip()
+    known = ("", "egl", "osmesa", "glfw", "glx", "disable", "disabled", "off", "false", "0")
+    if gl not in known + ("enable", "enabled", "on", "true", "1"):
+        return f"MUJOCO_GL={gl} is not a MuJoCo OpenGL platform; use egl, osmesa or glfw"
+    if gl == "osmesa" and not ctypes.util.find_library("OSMesa"):
+        return (
+            "MUJOCO_GL=osmesa but libOSMesa is not installed: `apt install libosmesa6`, "
+            "or use MUJOCO_GL=egl"
+        )
+    if gl == "egl" and not ctypes.util.find_library("EGL"):
+        return (
+            "MUJOCO_GL=egl but libEGL is not installed: `apt install libegl1` (with a GPU "
+            "driver or libgl1-mesa-dri), or use MUJOCO_GL=osmesa"
+        )
+    return None
+
+
+_choose_headless_gl()
+if __name__ == "__main__" and (_problem := _gl_problem()):
+    # The command's one-line error; MuJoCo (imported next) would die with a traceback.
+    print(f"error: cannot render: {_problem}", file=sys.stderr)
+    sys.exit(2)
+
+import argparse  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, Sequence  # noqa: E402
+
+import flax.serialization  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import orbax.checkpoint as ocp  # noqa: E402
+
+from gmmil_jax import checkpoints, envs  # noqa: E402
+from gmmil_jax.config import TrainConfig  # noqa: E402
+from gmmil_jax.envs.classic import CLASSIC_TASKS  # noqa: E402
+from gmmil_jax.envs.mujoco import MUJOCO_TASKS  # noqa: E402
+from gmmil_jax.networks import ObsStats, PolicyNetwork, make_policy  # noqa: E402
+from gmmil_jax.rollout import ActFn, policy_act_fn  # noqa: E402
+from gmmil_jax.trainer import RunFolderError, load_run_config  # noqa: E402
+
+CAMERAS: dict[str, dict[str, Any]] = {
+    "hopper": dict(distance=3.0, elevation=-15.0, azimuth=90.0, track=True),
+    "walker2d": dict(distance=4.0, elevation=-15.0, azimuth=90.0, track=True),
+    "halfcheetah": dict(distance=4.5, elevation=-15.0, azimuth=90.0, track=True),
+    "ant": dict(distance=6.0, elevation=-30.0, azimuth=90.0, track=True),
+    "humanoid": dict(distance=4.0, elevation=-15.0, azimuth=90.0, track=True),
+    "reacher": dict(distance=0.9, elevation=-90.0, azimuth=90.0, track=False),
+}
+"""Camera per task (metres, degrees): the walkers are tracked (their root body) from the
+side, reacher is seen from above. Other models get ``mjv_defaultFreeCamera``."""
+
+
+class RenderError(RuntimeError):
+    """The run cannot be rendered (task without a MuJoCo model, no OpenGL, bad output)."""
+
+
+# ----------------------------------------------------------------------------- the policy
+
+
+def mj_model_of(task: envs.Env) -> mujoco.MjModel | None:
+    """The ``MjModel`` of a MuJoCo task (ours or ``brax:<name>``), None for a classic one."""
+    model = getattr(task, "mj_model", None)
+    if model is None and hasattr(task, "env"):
+        model = getattr(getattr(task.env, "sys", None), "mj_model", None)
+    return model
+
+
+def restore_policy(
+    run_dir: Path, config: TrainConfig, run_index: int = 0
+) -> tuple[int, PolicyNetwork, Any, ObsStats]:
+    """``(step, policy, params, obs_stats)`` of run ``run_index`` from the newest checkpoint.
+
+    Only ``policy_params`` and ``obs_stats`` of the stored ``TrainState`` (leading seed
+    axis ``[S, …]``) are read: the environment and cost states, large for MuJoCo
+    batches, stay on disk.
+    """
+    if not 0 <= run_index < config.num_seeds:
+        raise RenderError(
+            f"--run-index must be in [0, {config.num_seeds}) (the run has "
+            f"{config.num_seeds} seed(s)), got {run_index}"
+        )
+    spec = envs.spec(config.env)
+    policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, config.policy_hidden)
+    params = policy.init(jax.random.PRNGKey(0))
+    stats = ObsStats.identity(spec.obs_dim)
+    ckpt_dir = Path(run_dir) / "checkpoints"
+    step = checkpoints.latest_step(ckpt_dir)
+    if step is None:
+        raise checkpoints.CheckpointError(f"no checkpoint found in {ckpt_dir}")
+    seeds = config.num_seeds
+    target = jax.tree.map(
+        lambda x: np.zeros((seeds,) + np.shape(x), np.asarray(x).dtype),
+        {
+            "policy_params": flax.serialization.to_state_dict(params),
+            "obs_stats": flax.serialization.to_state_dict(stats),
+        },
+    )
+    options = ocp.CheckpointManagerOptions(create=False, enable_async_checkpointing=False)
+    try:
+        with ocp.CheckpointManager(
+            os.fspath(ckpt_dir.absolute()),
+            options=options,
+            item_handlers=ocp.PyTreeCheckpointHandler(),
+        ) as mgr:
+            restored = mgr.restore(
+                step,
+                args=ocp.args.PyTreeRestore(
+                    item=target,
+                    restore_args=ocp.checkpoint_utils.construct_restore_args(target),
+                    partial_restore=True,
+                ),
+            )
+    except Exception as err:  # orbax raises many types; the user needs one line
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise checkpoints.CheckpointError(
+            f"checkpoint {ckpt_dir}/{step} cannot be read or does not match the run's "
+            f"config ({type(err).__name__}: {first[:200]})"
+        ) from None
+    shapes_ok = all(
+        np.shape(r) == np.shape(t)
+        for r, t in zip(jax.tree.leaves(restored), jax.tree.leaves(target))
+    )
+    if not shapes_ok:
+        raise checkpoints.CheckpointError(
+            f"checkpoint {ckpt_dir}/{step} does not match the run's policy network"
+        )
+    one = jax.tree.map(lambda x: jnp.asarray(x[run_index]), restored)
+    params = flax.serialization.from_state_dict(params, one["policy_params"])
+    stats = flax.serialization.from_state_dict(stats, one["obs_stats"])
+    return step, policy, params, stats
+
+
+# ----------------------------------------------------------------------------- rollout → frames
+
+
+def rollout_qpos(
+    task: envs.Env, act_fn: ActFn, keys: jax.Array, num_steps: int
+) -> dict[str, jax.Array]:
+    """Roll ``E`` episodes of ``act_fn`` on the raw MJX ``task``, one per key of ``keys [E, 2]``.
+
+    Each episode starts from ``task.reset(key)`` and runs ``num_steps`` steps (no auto-reset).
+    Returns ``qpos [E, num_steps + 1, nq]`` (index 0: the reset state), ``lengths [E]``
+    (int32: steps up to and including the first terminal one, else ``num_steps``) and
+    ``returns [E]`` (true reward summed over those steps). Positions after the end of an
+    episode are meaningless and are not drawn.
+    """
+
+    def episode(key):
+        k_reset, k_act = jax.random.split(key)
+        state = task.reset(k_reset)
+
+        def step(carry, key):
+            state, live, ret, length = carry
+            action = act_fn(key, state.obs[None])[0]
+            nxt = task.step(state, action)
+            ret = ret + jnp.where(live, nxt.reward, 0.0)
+            length = length + live.astype(jnp.int32)
+            live = live & (nxt.done == 0)
+            return (nxt, live, ret, length), nxt.pipeline_state.qpos
+
+        init = (state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0))
+        (_, _, ret, length), qpos = jax.lax.scan(step, init, jax.random.split(k_act, num_steps))
+        qpos = jnp.concatenate([state.pipeline_state.qpos[None], qpos], axis=0)
+        return dict(qpos=qpos, lengths=length, returns=ret)
+
+    return jax.vmap(episode)(keys)
+
+
+def make_camera(model: mujoco.MjModel, task_name: str) -> mujoco.MjvCamera:
+    """The camera of ``CAMERAS`` for ``task_name``; MuJoCo's default free camera otherwise."""
+    camera = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(model, camera)
+    view = CAMERAS.get(task_name.removeprefix("brax:"))
+    if view is None:
+        return camera
+    if view["track"] and model.nbody > 1:
+        camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        camera.trackbodyid = 1
+    camera.distance = view["distance"]
+    camera.elevation = view["elevation"]
+    camera.azimuth = view["azimuth"]
+    return camera
+
+
+def gl_platform() -> str | None:
+    """The OpenGL platform MuJoCo loaded in this process (``"egl"``, ``"osmesa"``,
+    ``"glfw"``, …), None when its OpenGL is disabled or failed to load."""
+    context = getattr(mujoco, "GLContext", None)
+    return None if context is None else context.__module__.rsplit(".", 1)[-1]
+
+
+def _gl_hint(platform: str | None) -> str:
+    """What to install or set when ``platform`` cannot give an OpenGL context."""
+    if platform == "egl":
+        return (
+            "EGL found no usable device; install an EGL driver (NVIDIA's, or "
+            "`apt install libegl1 libgl1-mesa-dri`) or use MUJOCO_GL=osmesa with "
+            "`apt install libosmesa6`"
+        )
+    if platform == "osmesa":
+        return "OSMesa could not create a context; `apt install libosmesa6`, or use MUJOCO_GL=egl"
+    return (
+        f"no OpenGL context (MuJoCo's platform: {platform or 'none'}, MUJOCO_GL="
+        f"{os.environ.get('MUJOCO_GL') or 'unset'}, no display); for headless rendering "
+        "set MUJOCO_GL=egl (with libEGL) or MUJOCO_GL=osmesa (`apt install libosmesa6`) "
+        "before MuJoCo is imported"
+    )
+
+
+def open_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
+    """``mujoco.Renderer`` of ``width × height``, or ``RenderError`` saying what to install."""
+    if width <= 0 or height <= 0:
+        raise RenderError(f"--width and --height must be positive, got {width}×{height}")
+    platform = gl_platform()
+    if platform in (None, "glfw") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        # Not even tried: GLFW without a display can abort the whole process.
+        raise RenderError(f"cannot render: {_gl_hint(platform)}")
+    off_w, off_h = int(model.vis.global_.offwidth), int(model.vis.global_.offheight)
+    if width > off_w or height > off_h:
+        # The offscreen buffer is the model's; enlarging it is harmless for rendering.
+        model.vis.global_.offwidth = max(off_w, width)
+        model.vis.global_.offheight = max(off_h, height)
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as err:  # EGL/OSMesa/GLFW raise assorted types
+        detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
+        raise RenderError(
+            f"cannot render: {_gl_hint(platform)} ({type(err).__name__}: {detail})"
+        ) from None
+
+
+def frames_from_qpos(
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    width: int,
+    height: int,
+    camera: mujoco.MjvCamera | None = None,
+) -> np.ndarray:
+    """Draw every configuration of ``qpos [T, nq]``: ``uint8 [T, height, width, 3]``.
+
+    Each frame is ``mj_forward`` at ``qpos[t]`` (zero velocity: the picture depends on
+    positions only) and one ``mujoco.Renderer`` pass from ``camera``.
+    """
+    qpos = np.asarray(qpos, np.float64)
+    if qpos.ndim != 2 or qpos.shape[1] != model.nq:
+        raise ValueError(f"expected qpos [T, {model.nq}], got {qpos.shape}")
+    data = mujoco.MjData(model)
+    renderer = open_renderer(model, width, height)
+    frames = np.empty((qpos.shape[0], height, width, 3), np.uint8)
+    try:
+        for t, q in enumerate(qpos):
+            data.qpos[:] = q
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera if camera is not None else -1)
+            frames[t] = renderer.render()
+    finally:
+        renderer.close()  # explicitly: EGL contexts freed at interpreter exit raise
+    return frames
+
+
+def render_frames(
+    task: envs.Env,
+    act_fn: ActFn,
+    key: jax.Array,
+    episodes: int,
+    width: int,
+    height: int,
+    max_steps: int | None = None,
+) -> np.ndarray:
+    """Frames ``uint8 [T, height, width, 3]`` of ``episodes`` episodes of ``act_fn`` on ``task``.
+
+    ``task`` is a raw MJX task (``envs.make_raw``); each episode lasts until its first
+    termination or ``max_steps`` (default: the task's time limit) and contributes
+    ``length + 1`` frames (its reset state first), episodes one after the other.
+    """
+    model = mj_model_of(task)
+    if model is None:
+        raise RenderError(f"'{task.spec.name}' has no MuJoCo model to render")
+    if episodes <= 0:
+        raise RenderError(f"--episodes must be positive, got {episodes}")
+    num_steps = int(max_steps or task.spec.max_episode_steps)
+    out = jax.jit(lambda k: rollout_qpos(task, act_fn, k, num_steps))(
+        jax.random.split(key, episodes)
+    )
+    out = jax.tree.map(np.asarray, out)
+    qpos = np.concatenate([q[: n + 1] for q, n in zip(out["qpos"], out["lengths"])], axis=0)
+    return frames_from_qpos(model, qpos, width, height, make_camera(model, task.spec.name))
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _imageio():
+    try:
+        import imageio.v3 as iio
+
+        return iio
+    except ImportError:
+        return None
+
+
+def mp4_writer_available() -> bool:
+    """Whether imageio can write MP4 here (it needs the imageio-ffmpeg package)."""
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        return False
+    return _imageio() is not None
+
+
+def write_frames(frames: np.ndarray, out: Path, fps: float) -> Path:
+    """Write ``frames [T, H, W, 3]`` to ``out``: an MP4 if it ends in ``.mp4`` and a writer
+    exists, else numbered PNGs ``frame_00000.png …`` in the folder ``out`` (or
+    ``<out without .mp4>_frames/``), replacing the frames an earlier render left there.
+    Returns what was written."""
+    out = Path(out)
+    iio = _imageio()
+    if out.suffix.lower() == ".mp4" and mp4_writer_available():
+        if not out.parent.is_dir():
+            raise RenderError(f"cannot write {out}: folder {out.parent} does not exist")
+        try:
+            with warnings.catch_warnings():
+                # imageio-ffmpeg starts ffmpeg with a fork; harmless here (no JAX work runs).
+                warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+                iio.imwrite(out, frames, fps=fps, codec="libx264", macro_block_size=1)
+        except OSError as err:
+            raise RenderError(f"cannot write {out}: {err.strerror or err}") from None
+        return out
+    folder = out.with_name(out.stem + "_frames") if out.suffix.lower() == ".mp4" else out
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        for stale in folder.glob("frame_[0-9][0-9][0-9][0-9][0-9].png"):
+            stale.unlink()  # frames of an earlier, longer render would stay mixed in
+        for t, frame in enumerate(frames):
+            path = folder / f"frame_{t:05d}.png"
+            if iio is not None:
+                iio.imwrite(path, frame)
+            else:
+                from PIL import Image
+
+                Image.fromarray(frame).save(path)
+    except OSError as err:
+        raise RenderError(f"cannot write frames to {folder}: {err.strerror or err}") from None
+    return folder
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m gmmil_jax.render",
+        description=(
+            "Render a trained policy of a MuJoCo run (its newest checkpoint) with MuJoCo's "
+            "renderer: an MP4 (with imageio-ffmpeg) or a folder of PNG frames."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("run", metavar="RUN", help="run folder (runs/<name>)")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="video.mp4 or a folder for PNG frames (default: RUN/render.mp4, or "
+        "RUN/render_frames/ without imageio-ffmpeg)",
+    )
+    parser.add_argument("--episodes", type=int, default=1, help="episodes, one after the other")
+    parser.add_argument("--seed", type=int, default=0, help="PRNG seed of resets and actions")
+    parser.add_argument("--run-index", type=int, default=0, help="which of the run's seeds")
+    parser.add_argument("--width", type=int, default=480, help="frame width in pixels")
+    parser.add_argument("--height", type=int, default=360, help="frame height in pixels")
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="steps per episode (default: the time limit)"
+    )
+    parser.add_argument(
+        "--deterministic",
+        action="store_true",
+        help="act with the policy's mode (default: sample, or the run's eval_deterministic)",
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    run = Path(args.run)
+    try:
+        config = load_run_config(run)
+        if config.env in CLASSIC_TASKS:
+            raise RenderError(
+                f"'{config.env}' is a classic-control task without a MuJoCo model; "
+                "rendering covers the MuJoCo tasks (" + ", ".join(sorted(MUJOCO_TASKS)) + ")"
+            )
+        if args.max_steps is not None and args.max_steps <= 0:
+            raise RenderError(f"--max-steps must be positive, got {args.max_steps}")
+        if args.episodes <= 0:
+            raise RenderError(f"--episodes must be positive, got {args.episodes}")
+        task = envs.make_raw(config.env)
+        if mj_model_of(task) is None:
+            raise RenderError(f"'{config.env}' has no MuJoCo model to render")
+        step, policy, params, stats = restore_policy(run, config, args.run_index)
+        # OpenGL before the rollout: a missing renderer should not wait for a compile.
+        open_renderer(mj_model_of(task), args.width, args.height).close()
+        deterministic = args.deterministic or config.eval_deterministic
+        act = policy_act_fn(policy, params, stats, deterministic)
+        frames = render_frames(
+            task,
+            act,
+            jax.random.PRNGKey(args.seed),
+            args.episodes,
+            args.width,
+            args.height,
+            args.max_steps,
+        )
+        default = run / ("render.mp4" if mp4_writer_available() else "render_frames")
+        out = Path(args.out) if args.out else default
+        # real time: one frame per environment step (brax tasks keep dt on their env)
+        dt = getattr(task, "dt", None) or getattr(getattr(task, "env", None), "dt", 0.02)
+        written = write_frames(frames, out, fps=1.0 / float(dt))
+    except (
+        ValueError,
+        RunFolderError,
+        RenderError,
+        checkpoints.CheckpointError,
+    ) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if out.suffix.lower() == ".mp4" and written != out:
+        print(
+            f"note: imageio-ffmpeg is not installed, so PNG frames were written instead of "
+            f"{out} (pip install imageio-ffmpeg for MP4)",
+            file=sys.stderr,
+        )
+    kind = "video" if written.suffix == ".mp4" else "frames"
+    print(
+        f"wrote {written} ({kind}: {frames.shape[0]} frames {args.width}×{args.height}, "
+        f"{config.env}, {'mode' if deterministic else 'sampled'} actions of run "
+        f"{args.run_index} at iteration {step})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
