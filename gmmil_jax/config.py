@@ -361,7 +361,9 @@ def validate(config: TrainConfig) -> None:
             f"--gmmil.bandwidths must be positive and finite, got {list(config.gmmil.bandwidths)}"
         )
     if config.gmmil.bandwidths and config.gmmil.bandwidth_update_every:
-        raise ValueError("--gmmil.bandwidths fixes σ; it cannot be combined with --gmmil.bandwidth-update-every")
+        raise ValueError(
+            "--gmmil.bandwidths fixes σ; it cannot be combined with --gmmil.bandwidth-update-every"
+        )
     if config.subsample is not None and config.subsample <= 0:
         raise ValueError(f"--subsample must be positive, got {config.subsample}")
     if config.gail.lr <= 0 or config.bc.lr <= 0 or config.value.lr <= 0:

@@ -294,6 +294,9 @@ class TrainResult:
 
 
 def _git_commit() -> str | None:
+    """GMMIL_COMMIT when set (the accelerator's copy has no usable .git), else git's HEAD."""
+    if os.environ.get("GMMIL_COMMIT"):
+        return os.environ["GMMIL_COMMIT"]
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
