@@ -9,9 +9,10 @@ positions ``qpos`` of every step), and each step is drawn by MuJoCo's own render
 imageio-ffmpeg are installed, else as numbered PNGs in a folder.
 
 Headless OpenGL: MuJoCo chooses its OpenGL platform when it is first imported, from
-``MUJOCO_GL``. When that is unset and there is no X display, importing this module
-(before MuJoCo) sets ``MUJOCO_GL=egl`` if libEGL is installed, else ``osmesa`` if
-libOSMesa is; an explicit ``MUJOCO_GL`` is always honoured.
+``MUJOCO_GL``. When that is unset, there is no X display and MuJoCo is not imported
+yet, importing this module sets ``MUJOCO_GL=egl`` if libEGL is installed, else
+``osmesa`` if libOSMesa is; an explicit ``MUJOCO_GL`` is always honoured. (Where MuJoCo
+was imported first, with GLFW and no display, ``open_renderer`` says what to set.)
 
 Errors the user can fix (not a run folder, a classic-control task, no checkpoint, no
 OpenGL) print one line ``error: …`` and exit 2.
@@ -442,6 +443,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise RenderError(f"--max-steps must be positive, got {args.max_steps}")
         if args.episodes <= 0:
             raise RenderError(f"--episodes must be positive, got {args.episodes}")
+        out = Path(args.out) if args.out else None
+        if out is not None and out.suffix.lower() == ".mp4" and not out.parent.is_dir():
+            raise RenderError(f"cannot write {out}: folder {out.parent} does not exist")
         task = envs.make_raw(config.env)
         if mj_model_of(task) is None:
             raise RenderError(f"'{config.env}' has no MuJoCo model to render")
@@ -459,8 +463,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.height,
             args.max_steps,
         )
-        default = run / ("render.mp4" if mp4_writer_available() else "render_frames")
-        out = Path(args.out) if args.out else default
+        out = out or run / ("render.mp4" if mp4_writer_available() else "render_frames")
         # real time: one frame per environment step (brax tasks keep dt on their env)
         dt = getattr(task, "dt", None) or getattr(getattr(task, "env", None), "dt", 0.02)
         written = write_frames(frames, out, fps=1.0 / float(dt))

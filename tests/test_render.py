@@ -196,10 +196,10 @@ def test_render_command_on_hopper(tmp_path):
         "JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "gmmil-jax-test-cache")
     )
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
-    # The MJX step dominates; LLVM's optimisation passes only cost compile time here.
-    env["XLA_FLAGS"] = (
-        env.get("XLA_FLAGS", "")
-        + " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    # Compiling the MJX step dominates; for 6 steps, XLA's optimisations only cost time.
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + (
+        " --xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_COMPILE"
+        " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
     )
     out = tmp_path / "frames"
     proc = subprocess.run(

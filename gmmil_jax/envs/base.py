@@ -44,6 +44,10 @@ class TaskSpec:
     """Lower bound of continuous actions (ignored for discrete tasks)."""
     action_high: float = 1.0
     """Upper bound of continuous actions (ignored for discrete tasks)."""
+    physics_profile: str = "faithful"
+    """Simulator settings: 'faithful' keeps the reference model's solver, iterations and
+    contacts (the only profile so far). Recorded in every run's config.json (task spec)
+    and in every expert record, so results of a future faster profile stay apart."""
 
 
 class TaskEnv(Env):

@@ -114,6 +114,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         env_steps_per_seed=result.summary["env_steps_per_seed"],
         curve=training_curve(result.run_dir / "metrics.jsonl"),
         run=str(result.run_dir),
+        physics_profile=spec.physics_profile,
         wall_time_s=wall,
         compile_s=result.summary["compile_s"],
         environment=environment_info(),
