@@ -1,0 +1,128 @@
+"""Wall clock until a learner first reaches a normalised score (compile time apart).
+
+    python benchmarks/time_to_score.py --env cartpole --algos gmmil gail --score 0.9
+
+Trains one seed per algorithm with the task's preset, evaluating (stochastic policy,
+``--eval-episodes`` fresh episodes) after every chunk of ``--chunk-size`` iterations, and
+records the first chunk whose mean return reaches ``--score`` normalised (or
+``--return``). Reported per algorithm: compile seconds, training seconds and env steps
+until the target (evaluation time excluded, measured apart), the return reached, and
+the device. One JSON file under ``--out``. Compare against a peer's time measured on the
+same machine (issue: speed), as a ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gmmil_jax import experts
+from gmmil_jax.config import preset
+from gmmil_jax.trainer import Trainer, environment_info, seed_keys
+
+
+def time_to_target(config, target_return: float, max_iterations: int) -> dict:
+    """Train ``config`` (one seed) until the evaluated mean return reaches the target."""
+    trainer = Trainer(config)
+    expert = None if config.algo == "true-reward" else experts.expert_data_for(config)
+    keys = seed_keys(config)
+    t0 = time.perf_counter()
+    state = trainer.init(keys, expert)
+    compiled = trainer.chunk.lower(state).compile()
+    jax.block_until_ready(trainer.evaluate(state, keys))  # compile the evaluation too
+    compile_s = time.perf_counter() - t0
+    train_s = eval_s = 0.0
+    curve = []
+    reached = None
+    for c in range(max_iterations // trainer.chunk_size):
+        t = time.perf_counter()
+        state, _ = compiled(state)
+        jax.block_until_ready(state.iteration)
+        train_s += time.perf_counter() - t
+        t = time.perf_counter()
+        eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1000 + c))(keys)
+        ret = float(np.asarray(trainer.evaluate(state, eval_keys)).mean())
+        eval_s += time.perf_counter() - t
+        it = (c + 1) * trainer.chunk_size
+        curve.append(dict(iteration=it, train_s=train_s, eval_return=ret))
+        if ret >= target_return:
+            reached = dict(iteration=it, env_steps=it * config.batch_size, train_s=train_s)
+            break
+    return dict(
+        algo=config.algo,
+        compile_s=compile_s,
+        eval_s=eval_s,
+        reached=reached,
+        final_return=curve[-1]["eval_return"] if curve else None,
+        curve=curve,
+        total_wall_s=compile_s + train_s + eval_s,
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--env", default="cartpole")
+    p.add_argument("--algos", nargs="+", default=["gmmil", "gail"])
+    p.add_argument("--score", type=float, default=None, help="target normalised score")
+    p.add_argument(
+        "--return", dest="target_return", type=float, default=None, help="or a raw return"
+    )
+    p.add_argument("--num-trajs", type=int, default=4)
+    p.add_argument("--chunk-size", type=int, default=5)
+    p.add_argument("--max-iterations", type=int, default=300)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--out", default="benchmarks/results")
+    args = p.parse_args()
+    if (args.score is None) == (args.target_return is None):
+        p.error("give exactly one of --score and --return")
+    target = args.target_return
+    if target is None:
+        info = experts.load_expert(args.env).info
+        lo, hi = info["random_return"]["mean"], info["eval_return"]["mean"]
+        target = lo + args.score * (hi - lo)
+    results = []
+    for algo in args.algos:
+        config = preset(
+            args.env,
+            algo=algo,
+            num_trajs=args.num_trajs,
+            chunk_size=args.chunk_size,
+            iterations=args.max_iterations,
+            eval_episodes=args.eval_episodes,
+        )
+        r = time_to_target(config, target, args.max_iterations)
+        results.append(r)
+        got = r["reached"]
+        print(
+            f"{args.env} {algo:<10} target {target:.1f}: "
+            + (
+                f"reached at iteration {got['iteration']} ({got['env_steps']:,} env steps) after "
+                f"{got['train_s']:.1f} s of training"
+                if got
+                else f"not reached in {args.max_iterations} iterations (last {r['final_return']:.1f})"
+            )
+            + f"; compile {r['compile_s']:.1f} s, total wall {r['total_wall_s']:.1f} s",
+            flush=True,
+        )
+    info = environment_info()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = info["device"].replace(":", "-").replace(" ", "_")
+    path = out / f"time-to-score-{args.env}-{device}.json"
+    path.write_text(
+        json.dumps(
+            dict(environment=info, args=vars(args), target_return=target, results=results), indent=2
+        )
+    )
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
