@@ -530,6 +530,10 @@ MUJOCO_TASKS: dict[str, type[_MujocoTask]] = {
 # conservative). Used only for the warning before a long MuJoCo run on a CPU.
 CPU_ENV_STEPS_PER_S: dict[str, float] = {
     "reacher": 6395.0,
+    "halfcheetah": 303.0,
+    "hopper": 136.0,
+    "walker2d": 41.0,
+    "humanoid": 37.0,
 }
 
 
