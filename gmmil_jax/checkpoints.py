@@ -57,9 +57,14 @@ def latest_step(directory: Path) -> int | None:
         return mgr.latest_step()
 
 
-def restore(directory: Path, target: Any, step: int | None = None) -> tuple[int, Any]:
+def restore(
+    directory: Path, target: Any, step: int | None = None, partial: bool = False
+) -> tuple[int, Any]:
     """Restore step ``step`` (default: newest) into the structure of ``target``.
 
+    With ``partial``, ``target`` is a nested dict naming only some entries of the stored
+    state dict (e.g. ``{"policy_params": …, "obs_stats": …}`` of a ``TrainState``); the
+    rest (environment state, large for MuJoCo batches) is not read.
     Raises ``CheckpointError`` with one clear line when the folder has no checkpoint, or
     when the stored arrays do not match ``target`` (other task, network or seeds).
     """
@@ -71,8 +76,25 @@ def restore(directory: Path, target: Any, step: int | None = None) -> tuple[int,
         lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), _stored(target)
     )
     try:
-        with _manager(directory, create=False) as mgr:
-            restored = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+        if partial:
+            with ocp.CheckpointManager(
+                os.fspath(directory.absolute()),
+                options=ocp.CheckpointManagerOptions(
+                    create=False, enable_async_checkpointing=False
+                ),
+                item_handlers=ocp.PyTreeCheckpointHandler(),
+            ) as mgr:
+                restored = mgr.restore(
+                    step,
+                    args=ocp.args.PyTreeRestore(
+                        item=abstract,
+                        restore_args=ocp.checkpoint_utils.construct_restore_args(abstract),
+                        partial_restore=True,
+                    ),
+                )
+        else:
+            with _manager(directory, create=False) as mgr:
+                restored = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
     except Exception as err:  # orbax raises many types; the user needs one line
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(

@@ -76,7 +76,6 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-import orbax.checkpoint as ocp  # noqa: E402
 
 from gmmil_jax import checkpoints, envs  # noqa: E402
 from gmmil_jax.config import TrainConfig  # noqa: E402
@@ -131,10 +130,6 @@ def restore_policy(
     policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, config.policy_hidden)
     params = policy.init(jax.random.PRNGKey(0))
     stats = ObsStats.identity(spec.obs_dim)
-    ckpt_dir = Path(run_dir) / "checkpoints"
-    step = checkpoints.latest_step(ckpt_dir)
-    if step is None:
-        raise checkpoints.CheckpointError(f"no checkpoint found in {ckpt_dir}")
     seeds = config.num_seeds
     target = jax.tree.map(
         lambda x: np.zeros((seeds,) + np.shape(x), np.asarray(x).dtype),
@@ -143,35 +138,7 @@ def restore_policy(
             "obs_stats": flax.serialization.to_state_dict(stats),
         },
     )
-    options = ocp.CheckpointManagerOptions(create=False, enable_async_checkpointing=False)
-    try:
-        with ocp.CheckpointManager(
-            os.fspath(ckpt_dir.absolute()),
-            options=options,
-            item_handlers=ocp.PyTreeCheckpointHandler(),
-        ) as mgr:
-            restored = mgr.restore(
-                step,
-                args=ocp.args.PyTreeRestore(
-                    item=target,
-                    restore_args=ocp.checkpoint_utils.construct_restore_args(target),
-                    partial_restore=True,
-                ),
-            )
-    except Exception as err:  # orbax raises many types; the user needs one line
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise checkpoints.CheckpointError(
-            f"checkpoint {ckpt_dir}/{step} cannot be read or does not match the run's "
-            f"config ({type(err).__name__}: {first[:200]})"
-        ) from None
-    shapes_ok = all(
-        np.shape(r) == np.shape(t)
-        for r, t in zip(jax.tree.leaves(restored), jax.tree.leaves(target))
-    )
-    if not shapes_ok:
-        raise checkpoints.CheckpointError(
-            f"checkpoint {ckpt_dir}/{step} does not match the run's policy network"
-        )
+    step, restored = checkpoints.restore(Path(run_dir) / "checkpoints", target, partial=True)
     one = jax.tree.map(lambda x: jnp.asarray(x[run_index]), restored)
     params = flax.serialization.from_state_dict(params, one["policy_params"])
     stats = flax.serialization.from_state_dict(stats, one["obs_stats"])
