@@ -127,6 +127,8 @@ class TrainConfig:
     """First random seed; runs use seed, seed+1, …"""
     num_seeds: int = 1
     """Independent runs trained side by side (vmapped in one compiled program)."""
+    shard_runs: bool = True
+    """Split the runs over all local devices (jax.sharding, the run axis); they stay on one device when their number is not a multiple of the device count, or with --gmmil.shard."""
     iterations: int = 300
     """Training iterations (one batch of env steps and one policy update each)."""
     chunk_size: int = 25

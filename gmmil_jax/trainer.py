@@ -89,9 +89,35 @@ class Trainer:
         self.cost = cost if cost is not None else costs.from_config(config, mesh)
         self.chunk_size = chunk_length(config.iterations, config.chunk_size)
         self.num_traces = 0
-        self.init = jax.jit(jax.vmap(self.init_one))
+        self._init = jax.jit(jax.vmap(self.init_one))
         self.chunk = jax.jit(jax.vmap(self.chunk_one), donate_argnums=0)
         self.evaluate = jax.jit(jax.vmap(self.evaluate_one))
+
+    def init(self, keys: jax.Array, expert: ExpertData | None = None) -> TrainState:
+        """Initial states of runs ``keys [R, 2]`` (expert ``[R, …]``), placed by ``place``."""
+        return self._init(*self.place((keys, expert)))
+
+    def place(self, tree: Any) -> Any:
+        """Shard the leading (run) axis of every leaf over the local devices.
+
+        Runs are independent, so the compiled chunk partitions along it without any
+        communication and gives the numbers of one device. No-op on one device, with
+        ``shard_runs`` off, with the witness sharded instead (``gmmil.shard``), or when
+        the run count is not a multiple of the device count.
+        """
+        devices = jax.local_devices()
+        leaves = [x for x in jax.tree.leaves(tree) if x is not None]
+        if (
+            len(devices) == 1
+            or not self.config.shard_runs
+            or self.config.gmmil.shard
+            or not leaves
+            or np.shape(leaves[0])[0] % len(devices)
+        ):
+            return tree
+        mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+        return jax.device_put(tree, sharding)
 
     # ------------------------------------------------------------------ per-run functions
 
@@ -611,6 +637,7 @@ def train(
     start_iter = 0
     if resume is not None:
         start_iter, state = checkpoints.restore(ckpt_dir, state)
+        state = trainer.place(state)
         _truncate_metrics(metrics_file, start_iter)
         log(f"resumed {path} at iteration {start_iter}")
     else:
