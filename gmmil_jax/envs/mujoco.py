@@ -533,6 +533,7 @@ CPU_ENV_STEPS_PER_S: dict[str, float] = {
     "halfcheetah": 303.0,
     "hopper": 136.0,
     "walker2d": 41.0,
+    "ant": 48.0,
     "humanoid": 37.0,
 }
 
