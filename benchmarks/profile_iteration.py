@@ -1,0 +1,147 @@
+"""Where one training iteration's time goes: rollout, cost (witness), GAE, TRPO, value fit.
+
+    python benchmarks/profile_iteration.py --env cartpole --algo gmmil
+
+Each phase of ``Trainer.iteration_one`` is jitted on its own for one run at the task's
+preset (or ``--num-envs``/``--rollout-length``), compiled, then timed (best of
+``--repeats``) on the same inputs; the whole compiled iteration is timed beside them,
+so ``sum of phases / iteration`` shows what fusion saves. One JSON file under ``--out``
+with device, versions and commit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from gmmil_jax import experts
+from gmmil_jax.config import preset
+from gmmil_jax.rollout import rollout
+from gmmil_jax.trainer import Trainer, _flatten_tb, environment_info, seed_keys
+from gmmil_jax.trpo import fit_value, gae, trpo_step, value_predict
+
+
+def _best(fn, *args, repeats: int) -> tuple[float, float]:
+    """(compile seconds, best call seconds) of jitted ``fn``."""
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t)
+    return compile_s, best
+
+
+def profile(config, repeats: int) -> dict:
+    trainer = Trainer(config)
+    expert = None if config.algo == "true-reward" else experts.expert_data_for(config)
+    state = jax.tree.map(lambda x: x[0], trainer.init(seed_keys(config), expert))
+    cfg, key = trainer.config, jax.random.PRNGKey(1)
+
+    def do_rollout(s):
+        return rollout(
+            trainer.env,
+            trainer.policy,
+            s.policy_params,
+            s.obs_stats,
+            s.env_state,
+            key,
+            cfg.rollout_length,
+        )
+
+    _, batch = jax.jit(do_rollout)(state)
+
+    def do_cost(s, b):
+        return trainer.cost.reward(s.cost_state, b, jnp.ones_like(b.reward))[0]
+
+    rewards = jax.jit(do_cost)(state, batch)
+
+    def do_gae(s, b, r):
+        v = value_predict(trainer.value, s.value, s.obs_stats, b.obs)
+        nv = value_predict(trainer.value, s.value, s.obs_stats, b.next_obs)
+        return gae(r, v, nv, b.terminated, b.done, cfg.gamma, cfg.gae_lambda)
+
+    adv, targets = jax.jit(do_gae)(state, batch, rewards)
+
+    def do_trpo(s, b, a):
+        return trpo_step(
+            trainer.policy,
+            s.policy_params,
+            s.obs_stats,
+            _flatten_tb(b.obs),
+            _flatten_tb(b.action),
+            _flatten_tb(a),
+            key,
+            cfg.trpo,
+            log_prob_behaviour=_flatten_tb(b.log_prob),
+        )[0]
+
+    def do_value(s, b, t):
+        return fit_value(
+            trainer.value, s.value, s.obs_stats, _flatten_tb(b.obs), _flatten_tb(t), key, cfg.value
+        )[0]
+
+    phases = {
+        "rollout": (do_rollout, (state,)),
+        "cost": (do_cost, (state, batch)),
+        "gae": (do_gae, (state, batch, rewards)),
+        "trpo": (do_trpo, (state, batch, adv)),
+        "value_fit": (do_value, (state, batch, targets)),
+        "iteration": (trainer.iteration_one, (state,)),
+    }
+    out = {}
+    for name, (fn, args) in phases.items():
+        c, t = _best(fn, *args, repeats=repeats)
+        out[name] = dict(compile_s=c, seconds=t)
+    parts = sum(v["seconds"] for k, v in out.items() if k != "iteration")
+    out["sum_of_phases_over_iteration"] = parts / out["iteration"]["seconds"]
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--env", nargs="+", default=["cartpole"])
+    p.add_argument("--algo", default="gmmil")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--rollout-length", type=int, default=None)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default="benchmarks/results")
+    args = p.parse_args()
+    info = environment_info()
+    results = []
+    for task in args.env:
+        over = {
+            k: v
+            for k, v in dict(num_envs=args.num_envs, rollout_length=args.rollout_length).items()
+            if v
+        }
+        config = preset(task, algo=args.algo, **over)
+        r = profile(config, args.repeats)
+        results.append(dict(task=task, algo=args.algo, batch_size=config.batch_size, phases=r))
+        it = r["iteration"]["seconds"]
+        shares = "  ".join(
+            f"{k} {1e3 * v['seconds']:.1f} ms ({v['seconds'] / it:.0%})"
+            for k, v in r.items()
+            if isinstance(v, dict) and k != "iteration"
+        )
+        print(f"{task} {args.algo} B={config.batch_size}: iteration {1e3 * it:.1f} ms = {shares}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = info["device"].replace(":", "-").replace(" ", "_")
+    path = out / f"profile-{args.algo}-{device}.json"
+    path.write_text(json.dumps(dict(environment=info, args=vars(args), results=results), indent=2))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
