@@ -21,32 +21,15 @@ import argparse
 import concurrent.futures
 import json
 import time
-from pathlib import Path
 
 import jax
+from common import best_time, compile_timed, result_path
 from mujoco import mjx
 
 from gmmil_jax import envs
 from gmmil_jax.trainer import environment_info
 
 MUJOCO_TASKS = ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
-
-
-def _time_compiled(compiled, *args, repeats: int) -> float:
-    """Best wall seconds of ``repeats`` calls (after one warm-up call)."""
-    jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
-def _compile(fn, *args) -> tuple[object, float]:
-    t = time.perf_counter()
-    compiled = fn.lower(*args).compile()
-    return compiled, time.perf_counter() - t
 
 
 def _random_actions(key: jax.Array, spec: envs.TaskSpec, batch: int) -> jax.Array:
@@ -105,7 +88,7 @@ def compile_all(jobs: list[dict], threads: int) -> None:
     def one(item):
         job, kind = item
         fn, args = job[kind]
-        job[kind + "_compiled"], job[kind + "_compile_s"] = _compile(fn, *args)
+        job[kind + "_compiled"], job[kind + "_compile_s"] = compile_timed(fn, *args)
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
         list(pool.map(one, work))
@@ -113,8 +96,8 @@ def compile_all(jobs: list[dict], threads: int) -> None:
 
 def time_job(job: dict, repeats: int) -> dict:
     steps = job["num_envs"] * job["length"]
-    t_ours = _time_compiled(job["ours_compiled"], *job["ours"][1], repeats=repeats)
-    t_raw = _time_compiled(job["raw_compiled"], *job["raw"][1], repeats=repeats)
+    t_ours = best_time(job["ours_compiled"], *job["ours"][1], repeats=repeats)
+    t_raw = best_time(job["raw_compiled"], *job["raw"][1], repeats=repeats)
     return dict(
         task=job["task"],
         num_envs=job["num_envs"],
@@ -141,10 +124,7 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results", help="output folder")
     args = p.parse_args()
     info = environment_info()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = info["device"].replace(":", "-").replace(" ", "_")
-    path = out / f"env-throughput-{device}.json"
+    path = result_path(args.out, "env-throughput", info)
     results = []
     for task in args.env:
         # One task at a time: its batch sizes compile side by side, then run one by one.

@@ -13,31 +13,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+from common import best_time, compile_timed, result_path
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
 from gmmil_jax.rollout import rollout
 from gmmil_jax.trainer import Trainer, _flatten_tb, environment_info, seed_keys
 from gmmil_jax.trpo import fit_value, gae, trpo_step, value_predict
-
-
-def _best(fn, *args, repeats: int) -> tuple[float, float]:
-    """(compile seconds, best call seconds) of jitted ``fn``."""
-    t = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t
-    jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t)
-    return compile_s, best
 
 
 def profile(config, repeats: int) -> dict:
@@ -99,7 +84,8 @@ def profile(config, repeats: int) -> dict:
     }
     out = {}
     for name, (fn, args) in phases.items():
-        c, t = _best(fn, *args, repeats=repeats)
+        compiled, c = compile_timed(fn, *args)
+        t = best_time(compiled, *args, repeats=repeats)
         out[name] = dict(compile_s=c, seconds=t)
     parts = sum(v["seconds"] for k, v in out.items() if k != "iteration")
     out["sum_of_phases_over_iteration"] = parts / out["iteration"]["seconds"]
@@ -135,10 +121,7 @@ def main() -> None:
             if isinstance(v, dict) and k != "iteration"
         )
         print(f"{task} {args.algo} B={config.batch_size}: iteration {1e3 * it:.1f} ms = {shares}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = info["device"].replace(":", "-").replace(" ", "_")
-    path = out / f"profile-{args.algo}-{device}.json"
+    path = result_path(args.out, f"profile-{args.algo}", info)
     path.write_text(json.dumps(dict(environment=info, args=vars(args), results=results), indent=2))
     print(f"wrote {path}")
 

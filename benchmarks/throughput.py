@@ -15,27 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import jax
+from common import best_time, result_path
 
 from gmmil_jax import envs
 from gmmil_jax.config import preset
 from gmmil_jax.networks import ObsStats, make_policy
 from gmmil_jax.rollout import rollout
 from gmmil_jax.trainer import Trainer, environment_info, seed_keys
-
-
-def _time(fn, *args, repeats: int):
-    out = fn(*args)
-    jax.block_until_ready(out)
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn(*args)
-        jax.block_until_ready(out)
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def bench_rollout(task: str, num_envs: int, length: int, repeats: int) -> dict:
@@ -49,7 +37,7 @@ def bench_rollout(task: str, num_envs: int, length: int, repeats: int) -> dict:
     t = time.perf_counter()
     fn.lower(state, jax.random.PRNGKey(2)).compile()
     compile_s = time.perf_counter() - t
-    best = _time(fn, state, jax.random.PRNGKey(2), repeats=repeats)
+    best = best_time(fn, state, jax.random.PRNGKey(2), repeats=repeats)
     return dict(compile_s=compile_s, seconds=best, steps_per_s=num_envs * length / best)
 
 
@@ -68,7 +56,7 @@ def bench_iteration(task: str, num_envs: int, length: int, chunk: int, repeats: 
     t = time.perf_counter()
     compiled = jax.jit(jax.vmap(trainer.chunk_one)).lower(state).compile()
     compile_s = time.perf_counter() - t
-    best = _time(compiled, state, repeats=repeats)
+    best = best_time(compiled, state, repeats=repeats)
     return dict(
         compile_s=compile_s,
         seconds=best,
@@ -109,10 +97,7 @@ def main() -> None:
                 f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
                 f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)"
             )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = info["device"].replace(":", "-").replace(" ", "_")
-    path = out / f"throughput-{device}.json"
+    path = result_path(args.out, "throughput", info)
     path.write_text(json.dumps(dict(environment=info, args=vars(args), results=results), indent=2))
     print(f"wrote {path}")
 

@@ -16,10 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
+from common import result_path
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
@@ -112,10 +112,7 @@ def main() -> None:
             flush=True,
         )
     info = environment_info()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = info["device"].replace(":", "-").replace(" ", "_")
-    path = out / f"time-to-score-{args.env}-{device}.json"
+    path = result_path(args.out, f"time-to-score-{args.env}", info)
     path.write_text(
         json.dumps(
             dict(environment=info, args=vars(args), target_return=target, results=results), indent=2

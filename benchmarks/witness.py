@@ -14,25 +14,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from common import best_time, result_path
 
 from gmmil_jax import kernels
 from gmmil_jax.trainer import environment_info
-
-
-def best_time(fn, *args, repeats=3):
-    jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def matmul_ceiling(size: int, precision: str, repeats: int) -> float:
@@ -130,10 +119,7 @@ def main() -> None:
             print(
                 f"N={args.n} M={m:<6} RFF F={nf:<5} {t * 1e3:9.1f} ms  rel.err vs exact {rel:.2e}"
             )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    device = info["device"].replace(":", "-").replace(" ", "_")
-    path = out / f"witness-{device}.json"
+    path = result_path(args.out, "witness", info)
     path.write_text(
         json.dumps(
             dict(environment=info, args=vars(args), ceilings=ceilings, results=rows), indent=2

@@ -23,12 +23,12 @@ class CheckpointError(RuntimeError):
 
 
 def _manager(
-    directory: Path, keep: int | None = None, create: bool = True
+    directory: Path, keep: int | None = None, create: bool = True, **kwargs: Any
 ) -> ocp.CheckpointManager:
     options = ocp.CheckpointManagerOptions(
         max_to_keep=keep, create=create, enable_async_checkpointing=False
     )
-    return ocp.CheckpointManager(os.fspath(Path(directory).absolute()), options=options)
+    return ocp.CheckpointManager(os.fspath(Path(directory).absolute()), options=options, **kwargs)
 
 
 def _stored(tree: Any) -> Any:
@@ -77,12 +77,8 @@ def restore(
     )
     try:
         if partial:
-            with ocp.CheckpointManager(
-                os.fspath(directory.absolute()),
-                options=ocp.CheckpointManagerOptions(
-                    create=False, enable_async_checkpointing=False
-                ),
-                item_handlers=ocp.PyTreeCheckpointHandler(),
+            with _manager(
+                directory, create=False, item_handlers=ocp.PyTreeCheckpointHandler()
             ) as mgr:
                 restored = mgr.restore(
                     step,
