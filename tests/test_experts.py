@@ -67,3 +67,45 @@ def test_missing_expert_is_a_clear_error(tmp_path):
         load_demos("cartpole", root=tmp_path)
     with pytest.raises(data.DatasetError, match="asked for 999"):
         load_demos("cartpole", 999)
+
+
+def _expert_without_demos(tmp_path, task):
+    import shutil
+
+    from gmmil_jax.experts import expert_dir
+
+    folder = tmp_path / "experts" / task
+    shutil.copytree(expert_dir(task), folder, ignore=shutil.ignore_patterns("demos.npz"))
+    return tmp_path / "experts", folder
+
+
+def test_unshipped_demos_are_regenerated_from_the_record_and_cached(tmp_path, monkeypatch):
+    import gmmil_jax.experts as ex
+
+    monkeypatch.setenv("GMMIL_CACHE", str(tmp_path / "cache"))
+    root, _ = _expert_without_demos(tmp_path, "acrobot")
+    shipped_demos = load_demos("acrobot")
+    regenerated = load_demos("acrobot", root=root)
+    rec = load_expert("acrobot").info["demos"]
+    assert regenerated.num_trajectories == rec["num_trajectories"] == shipped_demos.num_trajectories
+    assert regenerated.metadata["seed"] == rec["seed"]
+    assert abs(regenerated.returns.mean() - rec["return_mean"]) < 4 * rec["return_std"] / 5 + 0.1
+    cached = list((tmp_path / "cache" / "demos").glob("acrobot-*.npz"))
+    assert len(cached) == 1
+    # a second load reads the cache instead of rolling out again
+    monkeypatch.setattr(ex, "generate_demos", lambda *a: pytest.fail("regenerated twice"))
+    again = load_demos("acrobot", 3, root=root)
+    np.testing.assert_array_equal(again.obs, regenerated.obs[:3])
+
+
+def test_regenerated_demos_that_disagree_with_the_record_are_refused(tmp_path, monkeypatch):
+    import json
+
+    monkeypatch.setenv("GMMIL_CACHE", str(tmp_path / "cache"))
+    root, folder = _expert_without_demos(tmp_path, "mountaincar")
+    rec = json.loads((folder / "expert.json").read_text())
+    rec["demos"]["return_mean"] = -190.0  # as if the expert or task had changed
+    (folder / "expert.json").write_text(json.dumps(rec))
+    with pytest.raises(ExpertError, match="recorded set -190.0.*changed"):
+        load_demos("mountaincar", root=root)
+    assert not list((tmp_path / "cache").rglob("*.npz"))  # nothing wrong is cached

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -87,18 +88,70 @@ def load_expert(task: str, root: Path | None = None) -> Expert:
     return Expert(task, policy, restored["params"], restored["obs_stats"], info)
 
 
+def cache_dir() -> Path:
+    """Where generated demonstrations are cached: ``$GMMIL_CACHE`` or ``~/.cache/gmmil_jax``."""
+    return Path(os.environ.get("GMMIL_CACHE") or Path.home() / ".cache" / "gmmil_jax")
+
+
+def demos_record(demos: data.Demonstrations) -> dict[str, Any]:
+    """What ``expert.json`` keeps of a demonstration set, so that it can be regenerated
+    (seed, count) and checked (returns, pairs) when the file itself is not shipped."""
+    return dict(
+        num_trajectories=demos.num_trajectories,
+        seed=int(demos.metadata["seed"]),
+        sampling=demos.metadata["sampling"],
+        return_mean=float(demos.returns.mean()),
+        return_std=float(demos.returns.std()),
+        pairs=int(demos.lengths.sum()),
+    )
+
+
 def load_demos(
     task: str, num_trajectories: int | None = None, root: Path | None = None
 ) -> data.Demonstrations:
-    """The demonstrations of ``task``'s expert (all, or the first ``num_trajectories``)."""
+    """The demonstrations of ``task``'s expert (all, or the first ``num_trajectories``).
+
+    Read from ``demos.npz`` beside the expert. Sets too large to ship (humanoid's 240
+    trajectories are ~0.4 GB) are regenerated from the shipped policy with the seed and
+    count that ``expert.json`` records ("demos"), once, then cached under ``cache_dir()``.
+    """
     path = expert_dir(task, root) / "demos.npz"
     if not path.is_file():
-        raise ExpertError(
-            f"no demonstrations for '{task}' at {path}; write them with "
-            f"`python -m gmmil_jax.experts demos --env {task}`"
-        )
+        path = _generated_demos(task, root, path)
     demos = data.load(path, envs.spec(task))
     return demos if num_trajectories is None else demos.take(num_trajectories)
+
+
+def _generated_demos(task: str, root: Path | None, shipped_path: Path) -> Path:
+    """Path of the cached regeneration of ``task``'s recorded demonstrations (made if absent)."""
+    record_file = expert_dir(task, root) / "expert.json"
+    rec = json.loads(record_file.read_text()).get("demos") if record_file.is_file() else None
+    if not rec:
+        raise ExpertError(
+            f"no demonstrations for '{task}' at {shipped_path}; write them with "
+            f"`python -m gmmil_jax.experts demos --env {task}`"
+        )
+    cached = cache_dir() / "demos" / f"{task}-n{rec['num_trajectories']}-seed{rec['seed']}.npz"
+    if cached.is_file():
+        return cached
+    print(
+        f"generating {rec['num_trajectories']} {task} demonstrations from the shipped expert "
+        f"(seed {rec['seed']}, as expert.json records) into {cached}; this runs once",
+        flush=True,
+    )
+    demos = generate_demos(load_expert(task, root), rec["num_trajectories"], rec["seed"])
+    # Same seed and policy give the same draws; floating point may still differ between
+    # devices and versions, so the check is statistical: the mean return must agree
+    # within four standard errors of the recorded set.
+    tol = 4 * rec["return_std"] / np.sqrt(rec["num_trajectories"]) + 1e-3 * abs(rec["return_mean"])
+    got = float(demos.returns.mean())
+    if abs(got - rec["return_mean"]) > tol:
+        raise ExpertError(
+            f"regenerated {task} demonstrations return {got:.1f}, the recorded set "
+            f"{rec['return_mean']:.1f} (tolerance {tol:.1f}); the expert or the task changed"
+        )
+    data.save(cached, demos)
+    return cached
 
 
 def evaluate_act(task: str, act, episodes: int, seed: int) -> np.ndarray:
@@ -168,6 +221,8 @@ def shipped() -> list[str]:
 
 
 __all__ = [
+    "cache_dir",
+    "demos_record",
     "Expert",
     "ExpertError",
     "EXPERTS_DIR",

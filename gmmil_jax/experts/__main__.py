@@ -22,6 +22,7 @@ from gmmil_jax.config import preset, to_dict
 from gmmil_jax.experts import (
     EXPERTS_DIR,
     ExpertError,
+    demos_record,
     evaluate_act,
     expert_dir,
     generate_demos,
@@ -140,12 +141,18 @@ def training_curve(metrics_file: Path) -> dict[str, list]:
 
 
 def cmd_demos(args: argparse.Namespace) -> None:
-    expert = load_expert(args.env, Path(args.root) if args.root else None)
-    out = Path(args.out) if args.out else expert_dir(args.env) / "demos.npz"
+    root = Path(args.root) if args.root else None
+    expert = load_expert(args.env, root)
+    out = Path(args.out) if args.out else expert_dir(args.env, root) / "demos.npz"
     if out.exists() and not args.force:
         raise ExpertError(f"{out} exists; pass --force to replace it")
     demos = generate_demos(expert, args.num_trajs, args.seed)
     data.save(out, demos)
+    if not args.out:  # the expert's own set: record how to regenerate it
+        record_file = expert_dir(args.env, root) / "expert.json"
+        record = json.loads(record_file.read_text())
+        record["demos"] = demos_record(demos)
+        record_file.write_text(json.dumps(record, indent=2) + "\n")
     print(
         f"wrote {demos.num_trajectories} trajectories of {args.env} to {out}: "
         f"return {demos.returns.mean():.1f} ± {demos.returns.std():.1f}, "
@@ -161,6 +168,8 @@ def cmd_show(args: argparse.Namespace) -> None:
         r, z = e.info["eval_return"], e.info["random_return"]
         demos = expert_dir(task) / "demos.npz"
         n = data.load(demos).num_trajectories if demos.is_file() else 0
+        if not n and "demos" in e.info:  # regenerated on first use
+            n = f"{e.info['demos']['num_trajectories']}*"
         print(
             f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} {n:>6}  {expert_dir(task)}"
         )
