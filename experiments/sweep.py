@@ -22,12 +22,52 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gmmil_jax import data, experts
+from gmmil_jax import checkpoints, data, experts
 from gmmil_jax.bc import make_bc
 from gmmil_jax.config import preset, to_dict
 from gmmil_jax.trainer import Trainer, environment_info
 
 TRPO_ALGOS = ("gmmil", "gmmil-is", "gail", "fem", "gtal")
+# The protocol's dataset sizes (hyperparameters.md); other tasks default to the classic ones.
+PROTOCOL_SIZES = {
+    "reacher": [4, 11, 18],
+    "hopper": [4, 11, 18, 25],
+    "walker2d": [4, 11, 18, 25],
+    "ant": [4, 11, 18, 25],
+    "halfcheetah": [4, 11, 18, 25],
+    "humanoid": [80, 160, 240],
+}
+CLASSIC_SIZES = [1, 4, 7, 10]
+_VARIANTS = {
+    "gail-ent": ("gail", dict(trpo={"entropy_coef": 1e-3})),
+    "gail-is": ("gail", dict(updates_per_batch=5)),
+}
+
+
+def algo_settings(name: str) -> tuple[str, dict]:
+    """The trainer algorithm and config overrides behind a sweep algorithm name."""
+    if name in TRPO_ALGOS or name == "bc":
+        return name, {}
+    if name in _VARIANTS:
+        return _VARIANTS[name]
+    if name.startswith("gail-lr"):
+        try:
+            lr = float(name[len("gail-lr") :])
+        except ValueError:
+            lr = -1.0
+        if lr > 0:
+            return "gail", dict(gail={"lr": lr})
+    known = ", ".join([*TRPO_ALGOS, "bc", *_VARIANTS, "gail-lr<rate>"])
+    raise SystemExit(f"unknown algorithm '{name}'; choose from {known}")
+
+
+def plateaued(norm_curve: np.ndarray, window: int, tol: float) -> bool:
+    """Whether every run's normalised eval return ``[R, evaluations]`` varied by less
+    than ``tol`` (max − min) over its last ``window`` evaluations."""
+    if window <= 0 or norm_curve.shape[1] < window:
+        return False
+    last = norm_curve[:, -window:]
+    return bool(np.all(last.max(axis=1) - last.min(axis=1) < tol))
 
 
 def stacked_expert(task: str, sizes: list[int], seeds: list[int], subsample: int):
@@ -57,23 +97,37 @@ def run_keys(runs):
     return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(s), n) for n, s in runs])
 
 
-def sweep_trpo(config, expert, runs, log):
+def sweep_trpo(
+    config, expert, runs, log, norm, checkpoint_dir=None, max_minutes=None, plateau=None
+):
+    """Train all ``runs`` of one algorithm as one vmapped program; chunk by chunk, with
+    evaluation after each. ``norm`` maps returns to normalised scores (for ``plateau``).
+    Returns the curves and final returns, ``complete`` False when stopped by
+    ``max_minutes`` (state and curves then wait in ``checkpoint_dir``)."""
     trainer = Trainer(config)
     keys = run_keys(runs)
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
     compiled = trainer.chunk.lower(state).compile()
     compile_s = time.perf_counter() - t0
-    curves: dict[str, list] = {
-        "train_return": [],
-        "mmd2": [],
-        "eval_return": [],
-        "eval_iteration": [],
-    }
+    curves: dict[str, list] = dict(train_return=[], mmd2=[], eval_return=[], eval_iteration=[])
+    run_s_before, start = 0.0, 0
+    side = Path(checkpoint_dir) / "curves.json" if checkpoint_dir else None
+    if checkpoint_dir and checkpoints.latest_step(Path(checkpoint_dir) / "state") is not None:
+        start, state = checkpoints.restore(Path(checkpoint_dir) / "state", state)
+        state = trainer.place(state)
+        saved = json.loads(side.read_text())
+        curves = {
+            k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
+            for k, v in saved["curves"].items()
+        }
+        run_s_before = saved["run_s"]
+        log(f"  {config.algo:<9} resumed at iteration {start} from {checkpoint_dir}")
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)
     t1 = time.perf_counter()
     chunks = config.iterations // trainer.chunk_size
-    for c in range(chunks):
+    complete, stopped_at, ret = True, None, None
+    for c in range(start // trainer.chunk_size, chunks):
         state, metrics = compiled(state)
         metrics = jax.tree.map(np.asarray, metrics)
         curves["train_return"].append(metrics["train_return"])
@@ -84,22 +138,57 @@ def sweep_trpo(config, expert, runs, log):
         )
         curves["eval_return"].append(ret.mean(axis=1))
         curves["eval_iteration"].append((c + 1) * trainer.chunk_size)
+        elapsed = run_s_before + time.perf_counter() - t1
         log(
             f"  {config.algo:<9} iter {(c + 1) * trainer.chunk_size:>4}/{config.iterations}  "
-            f"eval {ret.mean():8.1f}  ({time.perf_counter() - t1:6.1f} s)"
+            f"eval {ret.mean():8.1f}  ({elapsed:6.1f} s)"
         )
-    run_s = time.perf_counter() - t1
-    final = ret  # [R, E] from the last chunk's evaluation
-    out = dict(
-        final_returns=final,
+        if checkpoint_dir:
+            checkpoints.save(
+                Path(checkpoint_dir) / "state", (c + 1) * trainer.chunk_size, state, keep=1
+            )
+            side.write_text(
+                json.dumps(
+                    dict(
+                        run_s=elapsed,
+                        curves={
+                            k: [np.asarray(x).tolist() for x in v] if k != "eval_iteration" else v
+                            for k, v in curves.items()
+                        },
+                    )
+                )
+            )
+        if plateau and plateaued(norm(np.stack(curves["eval_return"], axis=1)), *plateau):
+            stopped_at = (c + 1) * trainer.chunk_size
+            log(f"  {config.algo:<9} plateaued: stopped at iteration {stopped_at}")
+            break
+        if (
+            max_minutes is not None
+            and time.perf_counter() - t1 > 60 * max_minutes
+            and c + 1 < chunks
+        ):
+            complete = False
+            log(
+                f"  {config.algo:<9} stopped at iteration {(c + 1) * trainer.chunk_size} (--max-minutes); rerun to continue"
+            )
+            break
+    if not curves["eval_return"]:
+        raise SystemExit("nothing to evaluate: --iterations is below one chunk")
+    if ret is None:  # resumed after the last chunk: the same evaluation as that chunk's
+        last = len(curves["eval_return"]) - 1
+        ret = trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, last))(eval_keys))
+    run_s = run_s_before + time.perf_counter() - t1
+    return dict(
+        final_returns=np.asarray(ret),
         train_return=np.concatenate(curves["train_return"], axis=1),
         mmd2=np.concatenate(curves["mmd2"], axis=1) if curves["mmd2"] else None,
         eval_curve=np.stack(curves["eval_return"], axis=1),
         eval_iteration=curves["eval_iteration"],
         compile_s=compile_s,
         run_s=run_s,
+        complete=complete,
+        stopped_at=stopped_at,
     )
-    return out
 
 
 def sweep_bc(config, expert, runs, log):
@@ -131,16 +220,53 @@ def main() -> None:
     )
     p.add_argument("--task", required=True)
     p.add_argument("--algos", nargs="+", default=list(TRPO_ALGOS) + ["bc"])
-    p.add_argument("--sizes", type=int, nargs="+", default=[1, 4, 7, 10])
+    p.add_argument("--sizes", type=int, nargs="+", default=None, help="default: the protocol's")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--iterations", type=int, default=None, help="default: the protocol's")
     p.add_argument("--chunk-size", type=int, default=25)
     p.add_argument("--out", default="results")
+    p.add_argument(
+        "--checkpoint-dir", default=None, help="save state after every chunk; resume from it"
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall budget of this invocation (compile excluded per algorithm)",
+    )
+    p.add_argument(
+        "--plateau",
+        nargs=2,
+        type=float,
+        default=None,
+        metavar=("WINDOW", "TOL"),
+        help="stop once every run's normalised eval varied < TOL over its last WINDOW evaluations",
+    )
+    p.add_argument(
+        "--config",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="extra config overrides for every algorithm, e.g. num_envs=200",
+    )
     args = p.parse_args()
+    settings = {name: algo_settings(name) for name in args.algos}  # unknown names fail first
+    sizes = args.sizes or PROTOCOL_SIZES.get(args.task, CLASSIC_SIZES)
+    extra = {}
+    for item in args.config:
+        field, _, value = item.partition("=")
+        try:
+            extra[field] = json.loads(value)
+        except json.JSONDecodeError:
+            extra[field] = value  # a plain string, e.g. obs_norm=fixed
 
     info = environment_info()
     rec = experts.load_expert(args.task).info
     expert_ret, random_ret = rec["eval_return"]["mean"], rec["random_return"]["mean"]
+
+    def norm(returns):
+        return (np.asarray(returns) - random_ret) / (expert_ret - random_ret)
+
     seeds = list(range(args.seeds))
     out_path = Path(args.out) / f"{args.task}.json"
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -149,43 +275,68 @@ def main() -> None:
         environment=info,
         expert_return=expert_ret,
         random_return=random_ret,
-        sizes=args.sizes,
+        sizes=sizes,
         seeds=seeds,
         algorithms={},
     )
     if out_path.exists():  # resume: keep algorithms already done
         prev = json.loads(out_path.read_text())
-        if prev.get("sizes") == args.sizes and prev.get("seeds") == seeds:
+        if prev.get("sizes") == sizes and prev.get("seeds") == seeds:
             result["algorithms"] = prev.get("algorithms", {})
     t_all = time.perf_counter()
-    for algo in args.algos:
-        if algo in result["algorithms"]:
-            print(f"{algo}: already in {out_path}, skipped")
+    for name in args.algos:
+        if (
+            result["algorithms"].get(name, {}).get("complete", True)
+            and name in result["algorithms"]
+        ):
+            print(f"{name}: already in {out_path}, skipped")
             continue
-        overrides = dict(num_seeds=len(args.sizes) * len(seeds), chunk_size=args.chunk_size)
+        budget = None
+        if args.max_minutes is not None:
+            budget = args.max_minutes - (time.perf_counter() - t_all) / 60
+            if budget <= 0:
+                print(f"{name}: no time left (--max-minutes {args.max_minutes}); rerun to continue")
+                break
+        algo, overrides = settings[name]
+        overrides = dict(
+            overrides, **extra, num_seeds=len(sizes) * len(seeds), chunk_size=args.chunk_size
+        )
         if args.iterations:
             overrides["iterations"] = args.iterations
         config = preset(args.task, algo=algo, **overrides)
-        expert, runs = stacked_expert(args.task, args.sizes, seeds, config.subsample or 1)
+        expert, runs = stacked_expert(args.task, sizes, seeds, config.subsample or 1)
         print(
-            f"{args.task} {algo}: {len(runs)} runs vmapped, expert sets padded to {expert.obs.shape[1]} pairs"
+            f"{args.task} {name}: {len(runs)} runs vmapped, expert sets padded to {expert.obs.shape[1]} pairs"
         )
-        res = (sweep_bc if algo == "bc" else sweep_trpo)(config, expert, runs, print)
+        if algo == "bc":
+            res = sweep_bc(config, expert, runs, print)
+        else:
+            ckpt = (
+                Path(args.checkpoint_dir) / f"{args.task}-{name}" if args.checkpoint_dir else None
+            )
+            plateau = (int(args.plateau[0]), args.plateau[1]) if args.plateau else None
+            res = sweep_trpo(config, expert, runs, print, norm, ckpt, budget, plateau)
         final = res["final_returns"].mean(axis=1)
-        norm = (final - random_ret) / (expert_ret - random_ret)
+        normalized = norm(final)
         entry = dict(
             config=to_dict(config),
+            complete=res.get("complete", True),
             runs=[
-                dict(num_trajs=n, seed=s, eval_return=float(final[i]), normalized=float(norm[i]))
+                dict(
+                    num_trajs=n,
+                    seed=s,
+                    eval_return=float(final[i]),
+                    normalized=float(normalized[i]),
+                )
                 for i, (n, s) in enumerate(runs)
             ],
             table={
                 str(n): dict(
-                    mean=float(np.mean([norm[i] for i, r in enumerate(runs) if r[0] == n])),
-                    std=float(np.std([norm[i] for i, r in enumerate(runs) if r[0] == n])),
+                    mean=float(np.mean([normalized[i] for i, r in enumerate(runs) if r[0] == n])),
+                    std=float(np.std([normalized[i] for i, r in enumerate(runs) if r[0] == n])),
                     raw=float(np.mean([final[i] for i, r in enumerate(runs) if r[0] == n])),
                 )
-                for n in args.sizes
+                for n in sizes
             },
             compile_s=res["compile_s"],
             run_s=res["run_s"],
@@ -193,21 +344,27 @@ def main() -> None:
         if "eval_curve" in res:
             entry["eval_curve"] = res["eval_curve"].tolist()
             entry["eval_iteration"] = res["eval_iteration"]
+            entry["iterations_done"] = res["eval_iteration"][-1]
+            if res["stopped_at"] is not None:
+                entry["plateau"] = dict(
+                    window=plateau[0], tol=plateau[1], stopped_at=res["stopped_at"]
+                )
             tr = res["train_return"]  # [R, iterations]; NaN where no episode ended
             entry["train_return_curve"] = [
                 [None if not np.isfinite(v) else float(v) for v in r] for r in tr
             ]
             if res["mmd2"] is not None:
                 entry["mmd2_curve"] = res["mmd2"].tolist()
-        result["algorithms"][algo] = entry
+        result["algorithms"][name] = entry
         result["wall_s"] = time.perf_counter() - t_all
         out_path.write_text(json.dumps(result))  # after every algorithm: an interruption loses one
         row = "  ".join(
             f"{n}: {entry['table'][str(n)]['mean']:.2f}±{entry['table'][str(n)]['std']:.2f}"
-            for n in args.sizes
+            for n in sizes
         )
+        state = "" if entry["complete"] else f"  [partial: {entry['iterations_done']} iterations]"
         print(
-            f"{args.task} {algo:<9} normalised  {row}   ({res['compile_s']:.0f} s compile, {res['run_s']:.0f} s run)"
+            f"{args.task} {name:<9} normalised  {row}   ({res['compile_s']:.0f} s compile, {res['run_s']:.0f} s run){state}"
         )
     print(f"wrote {out_path}")
 

@@ -1,0 +1,76 @@
+"""experiments/sweep.py: algorithm variants, plateau stopping, and resuming a cut sweep."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gmmil_jax.config import preset
+
+_SPEC = importlib.util.spec_from_file_location(
+    "sweep", Path(__file__).resolve().parents[1] / "experiments" / "sweep.py"
+)
+sweep = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(sweep)
+
+
+def test_variants_map_to_the_papers_settings():
+    algo, over = sweep.algo_settings("gail-ent")
+    assert preset("hopper", algo=algo, **over).trpo.entropy_coef == 1e-3
+    algo, over = sweep.algo_settings("gail-is")
+    assert preset("hopper", algo=algo, **over).updates_per_batch == 5
+    algo, over = sweep.algo_settings("gail-lr0.003")
+    assert algo == "gail" and preset("hopper", algo=algo, **over).gail.lr == 0.003
+    assert sweep.algo_settings("gmmil") == ("gmmil", {})
+    for bad in ("gial", "gail-lr", "gail-lr-1", "gail-lrfast"):
+        with pytest.raises(SystemExit, match=f"unknown algorithm '{bad}'"):
+            sweep.algo_settings(bad)
+
+
+def test_plateau_needs_every_run_flat_over_the_window():
+    flat = np.array([[0.5, 0.9, 0.91, 0.9], [0.2, 0.95, 0.96, 0.95]])
+    assert sweep.plateaued(flat, 3, 0.02)
+    assert not sweep.plateaued(flat, 4, 0.02)  # the first evaluation is in the window
+    one_moving = flat.copy()
+    one_moving[1, -1] = 0.8
+    assert not sweep.plateaued(one_moving, 3, 0.02)
+    assert not sweep.plateaued(flat[:, :2], 3, 1.0)  # too few evaluations yet
+    assert not sweep.plateaued(flat, 0, 1.0)
+
+
+def _run(monkeypatch, out, *extra):
+    argv = [
+        "sweep.py", "--task", "cartpole", "--algos", "gmmil", "--sizes", "1", "4",
+        "--seeds", "1", "--iterations", "4", "--chunk-size", "2", "--out", str(out),
+        "--config", "num_envs=8", "rollout_length=25", "eval_episodes=4", *extra,
+    ]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    sweep.main()
+    return json.loads((out / "cartpole.json").read_text())
+
+
+def test_a_cut_sweep_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    whole = _run(monkeypatch, tmp_path / "whole")["algorithms"]["gmmil"]
+    assert whole["complete"] and whole["iterations_done"] == 4
+
+    ckpt = tmp_path / "ckpt"
+    cut = _run(
+        monkeypatch, tmp_path / "cut", "--checkpoint-dir", str(ckpt), "--max-minutes", "1e-4"
+    )
+    part = cut["algorithms"]["gmmil"]
+    assert not part["complete"] and part["iterations_done"] == 2
+    resumed = _run(monkeypatch, tmp_path / "cut", "--checkpoint-dir", str(ckpt))
+    done = resumed["algorithms"]["gmmil"]
+    assert done["complete"] and done["iterations_done"] == 4
+    np.testing.assert_allclose(done["eval_curve"], whole["eval_curve"], rtol=1e-5)
+    np.testing.assert_allclose(
+        [r["eval_return"] for r in done["runs"]],
+        [r["eval_return"] for r in whole["runs"]],
+        rtol=1e-5,
+    )
+    # a finished algorithm is not run again
+    monkeypatch.setattr(sweep, "sweep_trpo", lambda *a, **k: pytest.fail("ran again"))
+    _run(monkeypatch, tmp_path / "cut", "--checkpoint-dir", str(ckpt))
