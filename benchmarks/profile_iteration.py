@@ -7,6 +7,10 @@ preset (or ``--num-envs``/``--rollout-length``), compiled, then timed (best of
 ``--repeats``) on the same inputs; the whole compiled iteration is timed beside them,
 so ``sum of phases / iteration`` shows what fusion saves. One JSON file under ``--out``
 with device, versions and commit.
+
+A task whose expert is not shipped yet is profiled on a synthetic expert set of the
+protocol's size (num_trajs × episode length / subsample pairs of Gaussian noise): the
+timing depends only on the shapes. The JSON says which was used.
 """
 
 from __future__ import annotations
@@ -16,18 +20,39 @@ import json
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from common import best_time, compile_timed, result_path
 
-from gmmil_jax import experts
+from gmmil_jax import data, envs, experts
 from gmmil_jax.config import preset
 from gmmil_jax.rollout import rollout
 from gmmil_jax.trainer import Trainer, _flatten_tb, environment_info, seed_keys
 from gmmil_jax.trpo import fit_value, gae, trpo_step, value_predict
 
 
+def expert_for(config) -> tuple[data.ExpertData | None, str]:
+    """The shipped expert input of ``config``, or a synthetic one of the same shape."""
+    if config.algo == "true-reward":
+        return None, "none"
+    try:
+        return experts.expert_data_for(config), "shipped"
+    except experts.ExpertError:
+        spec = envs.spec(config.env)
+        m = config.num_trajs * spec.max_episode_steps // (config.subsample or 1)
+        rng = np.random.default_rng(0)
+        shape = (config.num_seeds, m)
+        actions = (
+            rng.integers(0, spec.action_dim, shape, dtype=np.int32)
+            if spec.discrete
+            else rng.standard_normal((*shape, spec.action_dim), dtype=np.float32)
+        )
+        obs = rng.standard_normal((*shape, spec.obs_dim), dtype=np.float32)
+        return data.ExpertData(obs, actions, np.ones(shape, np.float32)), "synthetic"
+
+
 def profile(config, repeats: int) -> dict:
     trainer = Trainer(config)
-    expert = None if config.algo == "true-reward" else experts.expert_data_for(config)
+    expert, _ = expert_for(config)
     state = jax.tree.map(lambda x: x[0], trainer.init(seed_keys(config), expert))
     cfg, key = trainer.config, jax.random.PRNGKey(1)
 
@@ -113,7 +138,18 @@ def main() -> None:
         }
         config = preset(task, algo=args.algo, **over)
         r = profile(config, args.repeats)
-        results.append(dict(task=task, algo=args.algo, batch_size=config.batch_size, phases=r))
+        results.append(
+            dict(
+                task=task,
+                algo=args.algo,
+                batch_size=config.batch_size,
+                expert=expert_for(config)[1],
+                expert_pairs=int(
+                    config.num_trajs * envs.spec(task).max_episode_steps // (config.subsample or 1)
+                ),
+                phases=r,
+            )
+        )
         it = r["iteration"]["seconds"]
         shares = "  ".join(
             f"{k} {1e3 * v['seconds']:.1f} ms ({v['seconds'] / it:.0%})"

@@ -161,7 +161,8 @@ def cmd_demos(args: argparse.Namespace) -> None:
 
 
 def cmd_show(args: argparse.Namespace) -> None:
-    del args
+    if args.json:
+        write_summary(Path(args.json))
     print(f"{'task':<12} {'expert return':>18} {'random return':>16} {'demos':>6}  folder")
     for task in shipped():
         e = load_expert(task)
@@ -173,6 +174,35 @@ def cmd_show(args: argparse.Namespace) -> None:
         print(
             f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} {n:>6}  {expert_dir(task)}"
         )
+
+
+SUMMARY_KEYS = (
+    "eval_return",
+    "random_return",
+    "demos",
+    "iterations",
+    "env_steps_per_seed",
+    "wall_time_s",
+    "physics_profile",
+    "environment",
+    "curve",
+)
+
+
+def write_summary(path: Path) -> None:
+    """Every shipped expert's returns, demonstrations, training curve, wall time and
+    device in one JSON file (``results/experts.json``), the table README cites."""
+    rows = {}
+    for task in shipped():
+        info = load_expert(task).info
+        rows[task] = {k: info[k] for k in SUMMARY_KEYS if k in info}
+        rows[task]["train_config"] = {
+            k: info.get("train_config", {}).get(k)
+            for k in ("num_seeds", "num_envs", "rollout_length", "obs_norm", "max_minutes")
+        }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rows, indent=1) + "\n")
+    print(f"wrote {path}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -219,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--force", action="store_true", help="replace an existing file")
     p.set_defaults(func=cmd_demos)
     p = sub.add_parser("show", help="list the shipped experts")
+    p.add_argument("--json", default=None, help="also write their records to this file")
     p.set_defaults(func=cmd_show)
     args = parser.parse_args(argv)
     try:
