@@ -1,0 +1,122 @@
+"""Device-time budget of the paper's reproduction, from measured throughput.
+
+    python experiments/budget.py benchmarks/results/env-throughput-gpu-*.json \
+        benchmarks/results/witness-gpu-*.json
+
+Per task, one algorithm's sweep trains R = sizes × seeds runs of ``iterations`` ×
+50,000 env steps (hyperparameters.md). Its time is estimated from below as
+
+    env   = R · iterations · 50,000 / (env steps/s at the largest measured batch)
+    witness (GMMIL only) = R · iterations · N(N+M) / (kernel pairs/s measured)
+
+with N = 50,000 policy pairs and M = the largest dataset's subsampled expert pairs.
+TRPO, GAE and value fits are not in it (the profile shows their share), so the env part
+is a floor; the witness rate is the slowest measured (humanoid's 393 dimensions), which
+overstates it for smaller tasks. Prints a markdown table for RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+# task: (sizes, iterations, subsample)  [hyperparameters.md]
+PROTOCOL = {
+    "reacher": ([4, 11, 18], 200, 1, 50),
+    "hopper": ([4, 11, 18, 25], 500, 20, 1000),
+    "walker2d": ([4, 11, 18, 25], 500, 20, 1000),
+    "halfcheetah": ([4, 11, 18, 25], 500, 20, 1000),
+    "ant": ([4, 11, 18, 25], 500, 20, 1000),
+    "humanoid": ([80, 160, 240], 1500, 20, 1000),
+}
+BATCH = 50_000
+# Trained algorithms per task sweep: GMMIL (+witness) and the env-bound others
+# (GAIL λ=0 and 1e-3, FEM, GTAL), Fig. 4's two IS runs at one size, Fig. 2's 4 rates at one.
+OTHERS_FULL = 4
+
+
+def steps_per_s(files: list[dict]) -> dict[str, tuple[int, float, str]]:
+    """Best measured (batch, ours steps/s, device) per task."""
+    best: dict[str, tuple[int, float, str]] = {}
+    for f in files:
+        runs = f.get("runs") or [f]
+        for run in runs:
+            for r in run.get("results", []):
+                if "ours" not in r:
+                    continue
+                prev = best.get(r["task"])
+                if prev is None or r["ours"]["steps_per_s"] > prev[1]:
+                    best[r["task"]] = (
+                        r["num_envs"],
+                        r["ours"]["steps_per_s"],
+                        f["environment"]["device"],
+                    )
+    return best
+
+
+def pairs_per_s(files: list[dict]) -> float | None:
+    """The witness's measured kernel pairs/s at the trainer's default precision."""
+    rates = [
+        r["pairs_per_s"]
+        for f in files
+        for r in f.get("results", [])
+        if r.get("precision") == "highest" and "pairs_per_s" in r
+    ]
+    return min(rates) if rates else None
+
+
+def budget(task: str, env_rate: float, witness_rate: float | None, seeds: int) -> dict:
+    sizes, iters, sub, horizon = PROTOCOL[task]
+    runs = len(sizes) * seeds
+    m = max(sizes) * horizon // sub
+    env_s = runs * iters * BATCH / env_rate
+    wit_s = runs * iters * BATCH * (BATCH + m) / witness_rate if witness_rate else float("nan")
+    one_size = iters * BATCH / env_rate * seeds  # one dataset size, all seeds
+    total = (env_s + wit_s) + OTHERS_FULL * env_s + 2 * one_size + wit_s / len(sizes) + 4 * one_size
+    return dict(
+        task=task,
+        runs=runs,
+        env_steps=runs * iters * BATCH,
+        env_s=env_s,
+        witness_s=wit_s,
+        total_s=total,
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("files", nargs="+", help="env-throughput and witness JSON files")
+    p.add_argument("--seeds", type=int, default=3)
+    args = p.parse_args()
+    loaded = [json.loads(Path(f).read_text()) for f in args.files]
+    env = steps_per_s(loaded)
+    wit = pairs_per_s(loaded)
+    print(
+        f"witness: {wit:.3g} kernel pairs/s"
+        if wit
+        else "witness: not measured (GMMIL column blank)"
+    )
+    print(
+        "\n| task | runs | env steps per algorithm | env steps/s (batch, device) | GMMIL env + witness | whole task sweep (floor) |"
+    )
+    print("|---|---|---|---|---|---|")
+    grand = 0.0
+    for task in PROTOCOL:
+        if task not in env:
+            print(f"| {task} | – | – | not measured | – | – |")
+            continue
+        batch, rate, device = env[task]
+        b = budget(task, rate, wit, args.seeds)
+        grand += b["total_s"]
+        print(
+            f"| {task} | {b['runs']} | {b['env_steps'] / 1e6:.0f}M | {rate:,.0f} ({batch}, {device}) | "
+            f"{(b['env_s'] + b['witness_s']) / 60:.1f} min | {b['total_s'] / 60:.0f} min |"
+        )
+    print(f"\nAll measured tasks: {grand / 3600:.1f} device-hours (floor).")
+
+
+if __name__ == "__main__":
+    main()
