@@ -14,6 +14,10 @@ timeout "${THROUGHPUT_TIMEOUT:-270}" python3 benchmarks/env_throughput.py \
   --env ${THROUGHPUT_TASKS:-hopper humanoid ant halfcheetah walker2d reacher} \
   --num-envs 1000 4000 8000 --length 50 --out "$OUT"
 echo "== throughput done at $(( $(date +%s) - T0 )) s"
+# Witness block sizes (launch overhead against intermediate size), humanoid's and hopper's D.
+timeout 100 python3 benchmarks/witness.py --m 12000 --block 2048 4096 8192 --rff-features 1024 --out "$OUT"
+timeout 60 python3 benchmarks/witness.py --m 1250 --d 14 --block 2048 8192 --rff-features 1024 --out "$OUT/d14"
+echo "== witness done at $(( $(date +%s) - T0 )) s"
 
 left=$(( ${CALL_SECONDS:-570} - ($(date +%s) - T0) ))
 mkdir -p /tmp/classic
