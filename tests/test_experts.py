@@ -7,6 +7,7 @@ from gmmil_jax import data, envs
 from gmmil_jax.experts import (
     ExpertError,
     evaluate_act,
+    expert_dir,
     generate_demos,
     load_demos,
     load_expert,
@@ -109,3 +110,34 @@ def test_regenerated_demos_that_disagree_with_the_record_are_refused(tmp_path, m
     with pytest.raises(ExpertError, match="recorded set -190.0.*changed"):
         load_demos("mountaincar", root=root)
     assert not list((tmp_path / "cache").rglob("*.npz"))  # nothing wrong is cached
+
+
+MUJOCO = ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
+MIN_DEMOS = {"humanoid": 240}
+
+
+@pytest.mark.parametrize("task", MUJOCO)
+def test_mujoco_expert_record_and_demos(task):
+    if task not in shipped():
+        pytest.skip(f"no {task} expert shipped yet (trained on the GPU: benchmarks/gpu_experts.sh)")
+    import jax
+
+    expert = load_expert(task)
+    info, spec = expert.info, envs.spec(task)
+    assert info["physics_profile"] == "faithful"
+    assert info["eval_return"]["mean"] > info["random_return"]["mean"]
+    assert info["eval_return"]["episodes"] >= 50 and info["random_return"]["episodes"] >= 100
+    assert info["environment"]["device"].startswith("gpu")
+    rec = info["demos"]
+    assert rec["num_trajectories"] >= MIN_DEMOS.get(task, 25)
+    # the policy acts on the task's observations
+    env = envs.make(task, num_envs=2)
+    state = env.reset(jax.random.PRNGKey(0))
+    action = expert.act_fn(True)(jax.random.PRNGKey(1), state.obs)
+    assert action.shape == (2, spec.action_dim)
+    shipped_file = expert_dir(task) / "demos.npz"
+    if shipped_file.is_file():  # small enough to ship: it is the recorded set
+        demos = data.load(shipped_file, spec)
+        assert demos.num_trajectories == rec["num_trajectories"]
+        assert demos.returns.mean() == pytest.approx(rec["return_mean"], rel=1e-5)
+        assert demos.obs.shape[1:] == (spec.max_episode_steps, spec.obs_dim)
