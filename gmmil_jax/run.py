@@ -5,6 +5,10 @@ lists them with their docstrings). The task's preset is applied first, then the 
 ``--resume [NAME]`` continues a run (the newest one under ``--run-dir`` if no name)
 from its last checkpoint, with the config it was started with.
 
+``--distributed`` joins the processes of a multi-host job (``jax.distributed``; see
+``gmmil_jax.distributed``) before anything else touches JAX: one such command per host,
+the runs split over the devices of all hosts, process 0 writing the run folder.
+
 Errors the user can fix (unknown task, bad option value, missing or corrupt
 checkpoint, unwritable run folder, divergence) print one line ``error: …`` and exit 2
 without touching what is already saved.
@@ -16,7 +20,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from gmmil_jax import checkpoints, data, envs
+import jax
+
+from gmmil_jax import checkpoints, data, distributed, envs
 from gmmil_jax.bc import train_bc
 from gmmil_jax.config import TrainConfig, add_config_arguments, config_from_args, preset
 from gmmil_jax.experts import ExpertError
@@ -56,12 +62,51 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help="continue run NAME (default: the newest run under --run-dir) from its last checkpoint",
     )
+    multi = parser.add_argument_group(
+        "several hosts (jax.distributed; one command per host, the same flags on each)"
+    )
+    multi.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join the other processes of the job first (jax.distributed.initialize); "
+        "without the three flags below, from JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / "
+        "JAX_PROCESS_ID or the cluster (SLURM, Open MPI)",
+    )
+    multi.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="address of process 0, reachable from every host (implies --distributed)",
+    )
+    multi.add_argument(
+        "--num-processes",
+        type=int,
+        metavar="N",
+        help="processes in the job (implies --distributed)",
+    )
+    multi.add_argument(
+        "--process-id", type=int, metavar="I", help="this process, 0..N-1 (implies --distributed)"
+    )
+    multi.add_argument(
+        "--distributed-timeout",
+        type=int,
+        default=300,
+        metavar="S",
+        help="seconds to wait for the other processes to join",
+    )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    launch = (args.coordinator, args.num_processes, args.process_id)
+    if args.distributed or any(x is not None for x in launch):
+        try:  # before anything touches JAX's devices
+            distributed.initialize(*launch, timeout_s=args.distributed_timeout)
+        except (RuntimeError, ValueError, TypeError) as err:
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            print(f"error: --distributed: {first[:300]}", file=sys.stderr)
+            return 2
     try:
         resume = None
         if args.resume is not None:
@@ -79,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         if warning:
             print(f"warning: {warning}", file=sys.stderr)
         if config.algo == "bc" and resume is None:
+            if jax.process_count() > 1:
+                raise ValueError("--algo bc trains on one process; drop --distributed")
             train_bc(config)
         else:
             train(config, resume=resume)

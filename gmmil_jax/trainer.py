@@ -8,6 +8,10 @@ One iteration (``Trainer.iteration``, per run):
 axis of the ``TrainState``; it is the only large compiled program. ``train`` (host)
 loops over chunks: metrics to ``metrics.jsonl``, a progress line, an evaluation, and a
 checkpoint after each chunk. Nothing syncs with the host inside a chunk.
+
+With several processes (``gmmil_jax.distributed``) the run axis is split over the devices
+of all of them; every process runs the same host loop (the gathers of metrics and
+checkpoints are collective) and process 0 alone writes the run folder.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gmmil_jax import checkpoints, costs, envs, experts
+from gmmil_jax import checkpoints, costs, distributed, envs, experts
 from gmmil_jax.config import TrainConfig, from_dict, to_dict, validate
 from gmmil_jax.costs.features import weighted_stats
 from gmmil_jax.data import ExpertData
@@ -95,18 +99,28 @@ class Trainer:
 
     def init(self, keys: jax.Array, expert: ExpertData | None = None) -> TrainState:
         """Initial states of runs ``keys [R, 2]`` (expert ``[R, …]``), placed by ``place``."""
-        return self._init(*self.place((keys, expert)))
+        # Placed again: leaves the compiler left replicated (constant initial biases) are
+        # split like the chunk's outputs, so one compiled chunk takes every state.
+        return self.place(self._init(*self.place((keys, expert))))
 
     def place(self, tree: Any) -> Any:
-        """Shard the leading (run) axis of every leaf over the local devices.
+        """Shard the leading (run) axis of every leaf over the devices.
 
         Runs are independent, so the compiled chunk partitions along it without any
         communication and gives the numbers of one device. No-op on one device, with
         ``shard_runs`` off, with the witness sharded instead (``gmmil.shard``), or when
-        the run count is not a multiple of the device count.
+        the run count is not a multiple of the device count. With several processes the
+        devices are those of all processes (``jax.devices()``): every process holds the
+        same host ``tree`` and builds its own shards of it; there the no-op cases raise
+        ``ValueError`` (see ``check_processes``).
         """
-        devices = jax.local_devices()
+        devices = jax.devices()
         leaves = [x for x in jax.tree.leaves(tree) if x is not None]
+        if jax.process_count() > 1:
+            check_processes(self.config, np.shape(leaves[0])[0] if leaves else 0)
+            mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
+            sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+            return jax.tree.map(lambda x: _global_array(x, sharding), tree)
         if (
             len(devices) == 1
             or not self.config.shard_runs
@@ -284,6 +298,34 @@ class Trainer:
         return returns
 
 
+def _global_array(x: Any, sharding: jax.sharding.Sharding) -> jax.Array:
+    """``x`` (the same on every process) as one array over the devices of all processes;
+    each process fills only its own shards."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        return jax.device_put(x, sharding)
+    host = np.asarray(x)
+    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+
+def check_processes(config: TrainConfig, num_runs: int) -> None:
+    """With several processes, ``ValueError`` (one line) unless the runs split evenly
+    over the devices of all processes, which is how they share the work."""
+    if jax.process_count() == 1:
+        return
+    where = f"the {jax.device_count()} devices of {jax.process_count()} processes"
+    if not config.shard_runs or config.gmmil.shard:
+        raise ValueError(
+            f"with several processes the runs are split over {where}; drop "
+            "--no-shard-runs / --gmmil.shard"
+        )
+    n = jax.device_count()
+    if num_runs % n:
+        raise ValueError(
+            f"{num_runs} runs cannot be split over {where}; pass --num-seeds a multiple "
+            f"of {n} (e.g. --num-seeds {max(n, num_runs + (-num_runs) % n)})"
+        )
+
+
 def chunk_length(iterations: int, chunk_size: int) -> int:
     """Largest divisor of ``iterations`` not above ``chunk_size`` (one compiled chunk shape)."""
     k = max(1, min(chunk_size, iterations))
@@ -314,6 +356,7 @@ class TrainResult:
 
     run_dir: Path
     state: TrainState
+    """Final state (device arrays; with several processes, spread over all of them)."""
     eval_returns: np.ndarray
     """``[S, E]`` final evaluation returns."""
     summary: dict[str, Any]
@@ -342,6 +385,7 @@ def environment_info() -> dict[str, Any]:
     return dict(
         device=f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
         num_devices=jax.device_count(),
+        num_processes=jax.process_count(),
         jax_version=jax.__version__,
         python=sys.version.split()[0],
         commit=_git_commit(),
@@ -364,7 +408,7 @@ def eval_summary(task: str, returns: np.ndarray) -> dict[str, Any]:
 
 
 def _to_host(tree: Any) -> Any:
-    return jax.tree.map(np.asarray, tree)
+    return distributed.to_host(tree)  # gathers across processes (collective)
 
 
 def _first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) -> str | None:
@@ -410,12 +454,28 @@ def cpu_warning(config: TrainConfig) -> str | None:
 
 
 def new_run_dir(config: TrainConfig) -> Path:
-    """``<run_dir>/<name>``, created; refuses to reuse an existing run's folder."""
+    """``<run_dir>/<name>``, created; refuses to reuse an existing run's folder.
+
+    With several processes, process 0 names and creates it and every process gets that
+    path (or process 0's error)."""
     name = config.name or f"{config.env}-{config.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
-    path = Path(config.run_dir) / name
+    path = Path(config.run_dir) / distributed.broadcast_string(name)
+    error = ""
+    if distributed.is_main_process():
+        try:
+            _create_run_dir(path)
+        except RunFolderError as err:
+            error = str(err)
+    error = distributed.broadcast_string(error)
+    if error:
+        raise RunFolderError(error)
+    return path
+
+
+def _create_run_dir(path: Path) -> None:
     if path.exists() and any(path.iterdir()):
         raise RunFolderError(
-            f"run folder {path} already exists; pass --resume {name} to continue it "
+            f"run folder {path} already exists; pass --resume {path.name} to continue it "
             "or choose another --name"
         )
     try:
@@ -425,7 +485,6 @@ def new_run_dir(config: TrainConfig) -> Path:
         probe.unlink()
     except OSError as err:
         raise RunFolderError(f"cannot write the run folder {path}: {err.strerror}") from None
-    return path
 
 
 def latest_run(run_dir: str | Path) -> Path:
@@ -482,6 +541,10 @@ def _rows(metrics: dict[str, np.ndarray], first_iteration: int, batch: int) -> l
     return rows
 
 
+def _silent(line: str) -> None:
+    """The log of processes other than 0."""
+
+
 def _fmt(x: float) -> str:
     return "nan" if not np.isfinite(x) else f"{x:.1f}"
 
@@ -526,13 +589,18 @@ def _train_chunks(
     stop_after_chunks,
 ):
     """The host loop over compiled chunks: NaN guard, metrics, evaluation, checkpoint,
-    progress line. Returns ``(state, last evaluation [S, E] or None, run seconds)``."""
+    progress line. Returns ``(state, last evaluation [S, E] or None, run seconds)``.
+
+    Every process runs it (the host copies and the checkpoint are collective); only
+    process 0 writes metrics and TensorBoard (``board`` is None elsewhere) and logs."""
     ckpt_dir = path / "checkpoints"
     metrics_file = path / "metrics.jsonl"
     batch = config.batch_size
     total_chunks = config.iterations // trainer.chunk_size
+    main = distributed.is_main_process()
     run_s = 0.0
     eval_returns = None
+    last_saved = done_chunks * trainer.chunk_size  # no orbax call (collective) on errors
     for c in range(done_chunks, total_chunks):
         tc = time.perf_counter()
         state, metrics = compiled_chunk(state)
@@ -542,29 +610,30 @@ def _train_chunks(
         it = (c + 1) * trainer.chunk_size
         bad = _first_bad_quantity(state, metrics)
         if bad is not None:
-            last = checkpoints.latest_step(ckpt_dir)
             raise TrainingDivergedError(
                 f"non-finite {bad} in iterations {it - trainer.chunk_size + 1}..{it}; "
-                f"stopped, the last good checkpoint (iteration {last}) is kept in {ckpt_dir}"
+                f"stopped, the last good checkpoint (iteration {last_saved}) is kept in "
+                f"{ckpt_dir}"
             )
         rows = _rows(metrics, it - trainer.chunk_size, batch)
         last_chunk = c == total_chunks - 1
         evaluate_now = last_chunk or (config.eval_every and (c + 1) % config.eval_every == 0)
         eval_returns = None
         if evaluate_now:
-            eval_returns = np.asarray(
+            eval_returns = _to_host(
                 trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys))
             )
             rows[-1]["eval_return"] = [float(x) for x in eval_returns.mean(axis=1)]
         try:
-            _append_jsonl(metrics_file, rows)
-            checkpoints.save(ckpt_dir, it, state, keep=config.keep_checkpoints)
+            if main:
+                _append_jsonl(metrics_file, rows)
+            checkpoints.save(ckpt_dir, it, _to_host(state), keep=config.keep_checkpoints)
+            last_saved = it
             _write_board(board, rows)
         except OSError as err:
-            last = checkpoints.latest_step(ckpt_dir)
             raise RunFolderError(
                 f"cannot write to {path} ({err.strerror or err}); stopped, the checkpoint at "
-                f"iteration {last} is kept; free space or fix permissions, then --resume"
+                f"iteration {last_saved} is kept; free space or fix permissions, then --resume"
             ) from None
         train_ret = (
             float(np.nanmean(metrics["train_return"][:, -1]))
@@ -590,7 +659,11 @@ def _train_chunks(
         log(line)
         if stop_after_chunks is not None and chunks_done_now >= stop_after_chunks:
             break
-        if config.max_minutes is not None and run_s > 60.0 * config.max_minutes and not last_chunk:
+        if (
+            config.max_minutes is not None
+            and not last_chunk
+            and distributed.agree(run_s > 60.0 * config.max_minutes)  # process 0's clock
+        ):
             log(f"stopping at iteration {it}: past --max-minutes {config.max_minutes:g}")
             break
     return state, eval_returns, run_s
@@ -623,6 +696,10 @@ def train(
         config = dataclasses.replace(config, max_minutes=max_minutes)
     # Bad options fail here, before anything is written.
     validate(config)
+    check_processes(config, config.num_seeds)
+    main = distributed.is_main_process()
+    if not main:
+        log = _silent  # process 0 reports for all
     cost = cost if cost is not None else costs.from_config(config)
     if expert is None and config.algo != "true-reward":
         expert = experts.expert_data_for(config)  # dataset errors surface before any write
@@ -636,9 +713,10 @@ def train(
     state = trainer.init(keys, expert)
     start_iter = 0
     if resume is not None:
-        start_iter, state = checkpoints.restore(ckpt_dir, state)
+        start_iter, state = checkpoints.restore(ckpt_dir, _to_host(state))
         state = trainer.place(state)
-        _truncate_metrics(metrics_file, start_iter)
+        if main:
+            _truncate_metrics(metrics_file, start_iter)
         log(f"resumed {path} at iteration {start_iter}")
     else:
         meta = dict(
@@ -646,8 +724,9 @@ def train(
             environment=environment_info(),
             task=dataclasses.asdict(trainer.spec),
         )
-        (path / "config.json").write_text(json.dumps(meta, indent=2))
-        checkpoints.save(ckpt_dir, 0, state, keep=config.keep_checkpoints)
+        if main:
+            (path / "config.json").write_text(json.dumps(meta, indent=2))
+        checkpoints.save(ckpt_dir, 0, _to_host(state), keep=config.keep_checkpoints)
     if config.algo == "true-reward" and resume is None:
         shaping = f" + shaping '{config.shaping}'" if config.shaping else ""
         log(f"training on the TRUE task reward of {config.env}{shaping} (no imitation)")
@@ -656,11 +735,11 @@ def train(
     compiled_chunk = trainer.chunk.lower(state).compile()
     compile_s = time.perf_counter() - t_compile
     init_s = t_compile - t0
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
+    eval_keys = trainer.place(jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
 
     batch = config.batch_size
     done_chunks = start_iter // trainer.chunk_size
-    board = _board(path)
+    board = _board(path) if main else None
     try:
         state, eval_returns, run_s = _train_chunks(
             config,
@@ -685,16 +764,18 @@ def train(
         if board is not None:
             board.close()
     if eval_returns is None:
-        eval_returns = np.asarray(trainer.evaluate(state, eval_keys))
+        eval_returns = _to_host(trainer.evaluate(state, eval_keys))
+    iterations = int(_to_host(state.iteration)[0])
     summary = dict(
         run=str(path),
-        iterations=int(np.asarray(state.iteration)[0]),
-        env_steps_per_seed=int(np.asarray(state.iteration)[0]) * batch,
+        iterations=iterations,
+        env_steps_per_seed=iterations * batch,
         **eval_summary(config.env, eval_returns),
         init_s=init_s,
         compile_s=compile_s,
         run_s=run_s,
         **environment_info(),
     )
-    (path / "summary.json").write_text(json.dumps(summary, indent=2))
+    if main:
+        (path / "summary.json").write_text(json.dumps(summary, indent=2))
     return TrainResult(path, state, eval_returns, summary)
