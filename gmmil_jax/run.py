@@ -105,7 +105,11 @@ def main(argv: list[str] | None = None) -> int:
             distributed.initialize(*launch, timeout_s=args.distributed_timeout)
         except (RuntimeError, ValueError, TypeError) as err:
             first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-            print(f"error: --distributed: {first[:300]}", file=sys.stderr)
+            print(
+                f"error: --distributed: {first[:300]} (pass --coordinator HOST:PORT "
+                "--num-processes N --process-id I, or start under SLURM or Open MPI)",
+                file=sys.stderr,
+            )
             return 2
     try:
         resume = None
