@@ -3,7 +3,8 @@
 # (one process per task, so that their compilations overlap on the host's cores), each
 # for EXPERT_MINUTES of training; then evaluate, measure the random policy and record
 # demonstrations. Each task's expert (policy, expert.json, demos.npz when small, log)
-# comes back as $OUT/expert-<task>.tar.gz as soon as it is done.
+# comes back as $OUT/expert-<task>.tar.gz as soon as it is done. An expert already in the
+# package with its train_state/ (an earlier call's) continues training from there.
 # With CLASSIC_TASKS="acrobot ...", experiments/sweep.py runs those tasks' SWEEP_ALGOS
 # alongside (they barely load the GPU); their JSON comes back in $OUT/classic.tar.gz.
 # Usage (device tool, repo root, carry [".whl"]):
@@ -26,7 +27,9 @@ stamp() { while IFS= read -r line; do echo "$(date +%T) [$1] $line"; done; }
 one_task() {  # task, GPU memory fraction; its output goes to the log, prefixed
   local task=$1 n=25
   [ "$task" = humanoid ] && n=240
-  XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python3 -m gmmil_jax.experts train --env "$task" \
+  local more=()  # a shipped expert with its train_state continues where it stopped
+  [ -d "gmmil_jax/experts/$task/train_state" ] && more=(--continue-from "gmmil_jax/experts/$task")
+  XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python3 -m gmmil_jax.experts train --env "$task" "${more[@]}" \
     --num-seeds "${EXPERT_SEEDS:-3}" --max-minutes "${EXPERT_MINUTES:-4}" \
     --out "$WORK/$task" --run-dir /tmp/runs 2>&1 | stamp "$task"
   pack "$task"

@@ -18,6 +18,7 @@ for dir in "$tmp"/*/; do
   dest=gmmil_jax/experts/$task
   rm -rf "$dest" && mkdir -p "$dest"
   cp -r "$dir/policy" "$dir/expert.json" "$dest/"
+  [ -d "$dir/train_state" ] && cp -r "$dir/train_state" "$dest/"
   [ -f "$dir/demos.npz" ] && cp "$dir/demos.npz" "$dest/"
   mkdir -p results/experts && cp "$dir"/metrics.jsonl "results/experts/$task-metrics.jsonl" 2>/dev/null || true
   echo "$task: $(python3 -c "import json,sys; r=json.load(open('$dest/expert.json')); print('return', round(r['eval_return']['mean'],1), 'random', round(r['random_return']['mean'],1), 'demos', r.get('demos',{}).get('num_trajectories','none'))")"

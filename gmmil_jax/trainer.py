@@ -63,6 +63,11 @@ class TrainState:
     iteration: jax.Array
 
 
+# What a new run may take over from an earlier one (train(warm_start=…)): the learned
+# networks and observation moments, not the environments, PRNG keys or iteration count.
+WARM_START_FIELDS = ("policy_params", "value", "obs_stats", "obs_moments")
+
+
 def _flatten_tb(x: jax.Array) -> jax.Array:
     """[T, B, ...] → [T·B, ...]."""
     return x.reshape((-1,) + x.shape[2:])
@@ -678,6 +683,7 @@ def train(
     log: Callable[[str], None] = print,
     stop_after_chunks: int | None = None,
     max_minutes: float | None = None,
+    warm_start: Callable[[TrainState], TrainState] | None = None,
 ) -> TrainResult:
     """Train ``config.num_seeds`` runs to ``config.iterations``, resumably.
 
@@ -686,6 +692,9 @@ def train(
     written after it, and continues; the result equals that of an uninterrupted run.
     ``stop_after_chunks`` ends early (as if killed) for tests; ``max_minutes`` replaces
     ``config.max_minutes`` (the one setting a resumed run may change: its wall budget).
+    ``warm_start`` maps the fresh host state of a new run to its starting state (e.g.
+    the networks and observation moments of an earlier run, with fresh environments;
+    ``WARM_START_FIELDS``).
     """
     if resume is not None:
         path = Path(resume)
@@ -719,6 +728,8 @@ def train(
             _truncate_metrics(metrics_file, start_iter)
         log(f"resumed {path} at iteration {start_iter}")
     else:
+        if warm_start is not None:
+            state = trainer.place(warm_start(_to_host(state)))
         meta = dict(
             config=to_dict(config),
             environment=environment_info(),

@@ -34,6 +34,7 @@ from gmmil_jax.experts import (
 from gmmil_jax.networks import make_policy
 from gmmil_jax.rollout import policy_act_fn
 from gmmil_jax.trainer import (
+    WARM_START_FIELDS,
     RunFolderError,
     TrainingDivergedError,
     environment_info,
@@ -71,6 +72,14 @@ def cmd_train(args: argparse.Namespace) -> None:
         config = load_run_config(run)
     else:
         overrides = dict(EXPERT_SETTINGS.get(args.env, {}))
+        previous = _previous_expert(args)
+        if previous:  # the continued run keeps the shapes it was trained with
+            overrides.update(
+                {k: previous["train_config"][k] for k in ("num_seeds", "policy_hidden", "obs_norm")}
+            )
+            args.num_seeds = overrides.pop("num_seeds")
+            overrides["policy_hidden"] = tuple(overrides["policy_hidden"])
+            previous_s = float(previous.get("wall_time_s", 0.0))
         if args.iterations:
             overrides["iterations"] = args.iterations
         if args.max_minutes:
@@ -88,7 +97,8 @@ def cmd_train(args: argparse.Namespace) -> None:
             **overrides,
         )
         t0 = time.perf_counter()
-        result = train(config)
+        warm = _warm_start(Path(args.continue_from)) if previous else None
+        result = train(config, warm_start=warm)
     if config.env != args.env:
         raise ExpertError(f"run {args.resume} trains '{config.env}', not '{args.env}'")
     wall = previous_s + time.perf_counter() - t0
@@ -120,11 +130,75 @@ def cmd_train(args: argparse.Namespace) -> None:
         compile_s=result.summary["compile_s"],
         environment=environment_info(),
     )
+    if not args.resume and previous:
+        info = _accumulated(previous, info)
     save_expert(out, args.env, config.policy_hidden, params, stats, info)
+    # Every seed's networks and moments, so that a later session can continue training
+    # (`--continue-from`) where a wall budget stopped this one.
+    checkpoints.save(
+        out / "train_state",
+        0,
+        {k: jax.device_get(getattr(result.state, k)) for k in WARM_START_FIELDS},
+        keep=1,
+    )
     print(
         f"saved expert of {args.env} to {out}: return {returns.mean():.1f} ± {returns.std():.1f} "
         f"(random {info['random_return']['mean']:.1f}), {wall:.0f} s, "
         f"{info['env_steps_per_seed']:,} env steps per seed"
+    )
+
+
+def _previous_expert(args: argparse.Namespace) -> dict | None:
+    """The record of the expert ``--continue-from`` names (None without it)."""
+    if not args.continue_from:
+        return None
+    folder = Path(args.continue_from)
+    if not (folder / "train_state").is_dir() or not (folder / "expert.json").is_file():
+        raise ExpertError(
+            f"--continue-from {folder}: no expert.json and train_state/ there "
+            "(experts saved by this version keep both)"
+        )
+    record = json.loads((folder / "expert.json").read_text())
+    if record.get("task") != args.env:
+        raise ExpertError(
+            f"--continue-from {folder} is an expert of '{record.get('task')}', not '{args.env}'"
+        )
+    return record
+
+
+def _warm_start(folder: Path):
+    """``state -> state`` taking the networks and moments saved in ``folder/train_state``."""
+
+    def warm(state):
+        target = {k: getattr(state, k) for k in WARM_START_FIELDS}
+        try:
+            _, saved = checkpoints.restore(folder / "train_state", target)
+        except checkpoints.CheckpointError as err:
+            raise ExpertError(f"--continue-from {folder}: {err}") from None
+        return state.replace(**saved)
+
+    return warm
+
+
+def _accumulated(previous: dict, info: dict) -> dict:
+    """``info`` of a continued run with the earlier sessions' iterations, env steps,
+    wall time and curve before its own."""
+    offset = int(previous.get("iterations", 0))
+    curve = {k: list(previous.get("curve", {}).get(k, [])) for k in info["curve"]}
+    for k, values in info["curve"].items():
+        curve[k] += [v + offset for v in values] if k == "iteration" else values
+    sessions = previous.get("sessions") or [
+        {k: previous.get(k) for k in ("run", "iterations", "wall_time_s", "environment")}
+    ]
+    own = {k: info.get(k) for k in ("run", "iterations", "environment")}
+    own["wall_time_s"] = info["wall_time_s"] - float(previous.get("wall_time_s", 0.0))
+    sessions.append(own)
+    return dict(
+        info,
+        iterations=offset + info["iterations"],
+        env_steps_per_seed=int(previous.get("env_steps_per_seed", 0)) + info["env_steps_per_seed"],
+        curve=curve,
+        sessions=sessions,
     )
 
 
@@ -235,6 +309,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--run-dir", default="runs", help="where the training run folder goes")
     p.add_argument("--resume", default=None, help="continue this expert run folder, then save")
+    p.add_argument(
+        "--continue-from",
+        default=None,
+        help="start from the networks of this saved expert folder (fresh environments); "
+        "its iterations, steps, wall time and curve are carried into the new record",
+    )
     p.add_argument("--out", default=None, help=f"expert folder (default {EXPERTS_DIR}/<task>)")
     p.add_argument("--force", action="store_true", help="replace an existing expert")
     p.set_defaults(func=cmd_train)

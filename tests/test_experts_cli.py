@@ -1,0 +1,63 @@
+"""``python -m gmmil_jax.experts train``: a saved expert, and a later session continuing it."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from gmmil_jax import checkpoints
+from gmmil_jax.experts.__main__ import main
+
+SMALL = [
+    "--env", "cartpole", "--iterations", "4", "--num-envs", "8", "--rollout-length", "25",
+    "--eval-episodes", "4", "--random-episodes", "10", "--num-seeds", "2",
+]  # fmt: skip
+
+
+def test_an_expert_run_continues_from_its_saved_networks(tmp_path):
+    first, second = tmp_path / "first", tmp_path / "second"
+    runs = str(tmp_path / "runs")
+    main(["train", *SMALL, "--out", str(first), "--run-dir", runs])
+    rec1 = json.loads((first / "expert.json").read_text())
+    assert rec1["iterations"] == 4 and (first / "train_state").is_dir()
+
+    main(["train", *SMALL, "--out", str(second), "--run-dir", runs, "--continue-from", str(first)])
+    rec2 = json.loads((second / "expert.json").read_text())
+    assert rec2["iterations"] == 8
+    assert rec2["env_steps_per_seed"] == 2 * rec1["env_steps_per_seed"]
+    assert [s["iterations"] for s in rec2["sessions"]] == [4, 4]
+    assert rec2["wall_time_s"] == pytest.approx(
+        rec1["wall_time_s"] + rec2["sessions"][1]["wall_time_s"]
+    )
+    assert rec2["curve"]["iteration"] == rec1["curve"]["iteration"] + [
+        i + 4 for i in rec1["curve"]["iteration"]
+    ]
+    # the second run started from the first one's final networks (its step-0 checkpoint)
+    _, end_of_first = checkpoints.restore(first / "train_state", _like(first / "train_state"))
+    run2 = sorted((tmp_path / "runs").iterdir())[-1]
+    _, start_of_second = checkpoints.restore(
+        run2 / "checkpoints", {"policy_params": end_of_first["policy_params"]}, step=0, partial=True
+    )
+    jax.tree.map(
+        np.testing.assert_array_equal,
+        start_of_second["policy_params"],
+        end_of_first["policy_params"],
+    )
+
+
+def _like(folder):
+    """A target of the saved train_state's own structure (read back from itself)."""
+    import orbax.checkpoint as ocp
+
+    step_dir = sorted(p for p in folder.iterdir() if p.name.isdigit())[-1]
+    meta = ocp.StandardCheckpointer().metadata(step_dir / "default")
+    tree = getattr(meta, "item_metadata", meta)
+    return jax.tree.map(lambda m: np.zeros(m.shape, m.dtype), dict(tree))
+
+
+def test_continue_from_a_folder_without_train_state_is_a_clear_error(tmp_path, capsys):
+    code = main(["train", *SMALL, "--out", str(tmp_path / "x"), "--continue-from", str(tmp_path)])
+    assert code != 0
+    err = capsys.readouterr().err
+    assert "no expert.json and train_state" in err and len(err.strip().splitlines()) == 1
