@@ -1,0 +1,294 @@
+"""Markdown tables of the headline figures in benchmarks/results/*.json.
+
+    python benchmarks/table.py [FOLDER]        # default: benchmarks/results
+
+One table per kind of result file (by name, ``<name>-<platform>-<device>.json``), one
+row per device and setting, the device and commit of each file beside its figures:
+
+- ``env-throughput-*``: env steps/s of our task wrapper beside raw ``mjx.step`` (the
+  simulator's ceiling), largest batch per task;
+- ``throughput-*``: env steps/s of the whole training iteration beside the rollout
+  alone, per task and batch;
+- ``witness-*``: the witness's FLOP/s as a fraction of the same device's matmul rate,
+  per precision and expert-set size;
+- ``profile-*``: one iteration's time and its split over rollout, cost, GAE, TRPO and
+  the value fit;
+- ``time-to-score-*``: training seconds (compile apart) and env steps to the target;
+- ``scaling-*``: the log-log slopes of iteration time against N, M and R, beside the
+  work model's (R·N·(N+M) for GMMIL, R·N otherwise).
+
+Files of other names are listed as skipped; a file that does not parse is reported and
+skipped, never fatal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+Row = list[Any]
+
+
+def _where(doc: dict) -> str:
+    env = doc.get("environment", {})
+    return f"{env.get('device', '?')} @{env.get('commit', '?')}"
+
+
+def _fmt(x: Any) -> str:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return "–" if x is None else str(x)
+    if x != x:  # NaN
+        return "–"
+    if abs(x) >= 1000:
+        return f"{x:,.0f}"
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.3g}" if abs(x) < 10 else f"{x:.1f}"
+
+
+def env_throughput_rows(doc: dict) -> list[Row]:
+    """Per task, its largest batch: ours, raw mjx.step, ours/raw (files hold ``results`` or ``runs``)."""
+    results = list(doc.get("results", []))
+    for run in doc.get("runs", []):
+        results += run.get("results", [])
+    best: dict[str, dict] = {}
+    for r in results:
+        if r["task"] not in best or r["num_envs"] > best[r["task"]]["num_envs"]:
+            best[r["task"]] = r
+    return [
+        [
+            t,
+            r["num_envs"],
+            r["ours"]["steps_per_s"],
+            r["raw_mjx"]["steps_per_s"],
+            r["ours_over_raw"],
+            _where(doc),
+        ]
+        for t, r in best.items()
+    ]
+
+
+def throughput_rows(doc: dict) -> list[Row]:
+    return [
+        [
+            r["task"],
+            r["num_envs"],
+            r["rollout"]["steps_per_s"],
+            r["iteration"]["steps_per_s"],
+            r["iteration_over_rollout"],
+            _where(doc),
+        ]
+        for r in doc.get("results", [])
+    ]
+
+
+def witness_rows(doc: dict) -> list[Row]:
+    return [
+        [
+            r["n"],
+            r["m"],
+            r["d"],
+            r["precision"],
+            r["pairs_per_s"],
+            r["flops_per_s"] / 1e12,
+            r["ceiling_flops_per_s"] / 1e12,
+            f"{100 * r['fraction_of_ceiling']:.0f}%",
+            _where(doc),
+        ]
+        for r in doc.get("results", [])
+        if "precision" in r
+    ]
+
+
+PHASES = ("rollout", "cost", "gae", "trpo", "value_fit")
+
+
+def profile_rows(doc: dict) -> list[Row]:
+    rows = []
+    for r in doc.get("results", []):
+        ph = r["phases"]
+        it = ph["iteration"]["seconds"]
+        shares = [f"{100 * ph[k]['seconds'] / it:.0f}%" if k in ph else "–" for k in PHASES]
+        expert = r.get("expert", "shipped")  # files before synthetic sets were all shipped
+        rows.append([r["task"], r["algo"], r["batch_size"], expert, 1e3 * it, *shares, _where(doc)])
+    return rows
+
+
+def time_to_score_rows(doc: dict) -> list[Row]:
+    task = doc.get("args", {}).get("env", "?")
+    rows = []
+    for r in doc.get("results", []):
+        got = r.get("reached") or {}
+        rows.append(
+            [
+                task,
+                r["algo"],
+                doc.get("target_return"),
+                got.get("iteration", "not reached"),
+                got.get("env_steps"),
+                got.get("train_s"),
+                r["compile_s"],
+                _where(doc),
+            ]
+        )
+    return rows
+
+
+def scaling_rows(doc: dict) -> list[Row]:
+    sweeps, fits = doc.get("sweeps", {}), doc.get("fits", {})
+    algos = sorted({a for s in sweeps.values() for a in s})
+    rows = []
+    for algo in algos:
+
+        def slope(sweep: str) -> str:
+            s = sweeps.get(sweep, {}).get(algo)
+            return "–" if s is None else f"{s['slope']:.2f} ({s['model_slope']:.2f})"
+
+        n = sweeps.get("n", {}).get(algo)
+        last = f"{n['ratios'][-1]['measured']:.1f} ({n['ratios'][-1]['model']:.1f})" if n else "–"
+        span = f"{n['sizes'][0]}→{n['sizes'][-1]}" if n else "–"
+        share = "–"
+        fit = fits.get(algo)
+        if fit and fit["per_kernel_eval_s"]:
+            big = max(fit["points"], key=lambda q: (q["runs"] == 1, q["n"], q["m"]))
+            share = f"{100 * big['quadratic_share']:.0f}% at N={big['n']}, M={big['m']}"
+        rows.append(
+            [
+                doc.get("task", "?"),
+                algo,
+                span,
+                slope("n"),
+                last,
+                slope("m"),
+                slope("runs"),
+                share,
+                _where(doc),
+            ]
+        )
+    return rows
+
+
+# name prefix → (title, headers, rows); "env-throughput" is tried before "throughput".
+KINDS: dict[str, tuple[str, list[str], Callable[[dict], list[Row]]]] = {
+    "env-throughput": (
+        "Env steps/s: our task wrapper vs raw mjx.step (the simulator's ceiling)",
+        ["task", "B", "ours steps/s", "raw steps/s", "ours/raw", "device @commit"],
+        env_throughput_rows,
+    ),
+    "throughput": (
+        "Training iteration vs rollout alone (env steps/s)",
+        [
+            "task",
+            "B",
+            "rollout steps/s",
+            "iteration steps/s",
+            "iteration/rollout",
+            "device @commit",
+        ],
+        throughput_rows,
+    ),
+    "witness": (
+        "Witness vs the device's matmul ceiling",
+        [
+            "N",
+            "M",
+            "D",
+            "precision",
+            "pairs/s",
+            "TFLOP/s",
+            "ceiling TFLOP/s",
+            "of ceiling",
+            "device @commit",
+        ],
+        witness_rows,
+    ),
+    "profile": (
+        "One iteration and its split",
+        ["task", "algo", "batch", "expert", "iteration ms", *PHASES, "device @commit"],
+        profile_rows,
+    ),
+    "time-to-score": (
+        "Time to score (one seed, compile apart)",
+        [
+            "task",
+            "algo",
+            "target",
+            "iteration",
+            "env steps",
+            "train s",
+            "compile s",
+            "device @commit",
+        ],
+        time_to_score_rows,
+    ),
+    "scaling": (
+        "Scaling: log-log slope of iteration time, measured (work model)",
+        [
+            "task",
+            "algo",
+            "N range",
+            "slope in N",
+            "t ratio last/first N",
+            "slope in M",
+            "slope in R",
+            "N(N+M) term (fit)",
+            "device @commit",
+        ],
+        scaling_rows,
+    ),
+}
+
+
+def kind_of(path: Path) -> str | None:
+    """The KINDS key a result file's name starts with (None: not a benchmark result)."""
+    for kind in KINDS:
+        if path.name.startswith(kind + "-") and path.suffix == ".json":
+            return kind
+    return None
+
+
+def collect(folder: str | Path) -> tuple[dict[str, list[Row]], list[str]]:
+    """Rows per kind from every ``*.json`` in ``folder``, and notes on files skipped."""
+    rows: dict[str, list[Row]] = {k: [] for k in KINDS}
+    notes = []
+    for path in sorted(Path(folder).glob("*.json")):
+        kind = kind_of(path)
+        if kind is None:
+            notes.append(f"{path.name}: not a known benchmark result, skipped")
+            continue
+        try:
+            rows[kind] += KINDS[kind][2](json.loads(path.read_text()))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+            notes.append(f"{path.name}: unreadable ({type(err).__name__}: {err}), skipped")
+    return rows, notes
+
+
+def markdown(headers: list[str], rows: list[Row]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(_fmt(x) for x in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("folder", nargs="?", default="benchmarks/results")
+    args = p.parse_args(argv)
+    if not Path(args.folder).is_dir():
+        print(f"error: no folder {args.folder}", file=sys.stderr)
+        return 2
+    rows, notes = collect(args.folder)
+    for kind, (title, headers, _) in KINDS.items():
+        if rows[kind]:
+            print(f"### {title}\n\n{markdown(headers, rows[kind])}\n")
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""The pure parts of the benchmark scripts: the scaling fit and the results table reader.
+
+The scripts live in benchmarks/ (run as ``python benchmarks/<script>.py``), so that folder
+is put on the import path here.
+"""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+
+import scaling  # noqa: E402
+import table  # noqa: E402
+
+
+def test_loglog_slope_recovers_a_power_law():
+    x = np.array([500, 1000, 2000, 4000])
+    assert scaling.loglog_slope(x, 3.0 * x**1.7) == pytest.approx(1.7)
+    assert scaling.loglog_slope(x, np.full(4, 2.0)) == pytest.approx(0.0, abs=1e-12)
+    assert math.isnan(scaling.loglog_slope([1000], [1.0]))
+
+
+def test_summarise_ratios_follow_the_work_model():
+    rows = [
+        dict(n=n, m=1000, runs=1, seconds_per_iteration=t)
+        for n, t in [(2000, 0.4), (500, 0.05), (1000, 0.12)]  # unsorted on purpose
+    ]
+    s = scaling.summarise(rows, "gmmil", "n")
+    assert s["sizes"] == [500, 1000, 2000]
+    # N(N+M): 500·1500, 1000·2000, 2000·3000
+    assert [r["model"] for r in s["ratios"]] == pytest.approx([1.0, 8 / 3, 8.0])
+    assert [r["measured"] for r in s["ratios"]] == pytest.approx([1.0, 2.4, 8.0])
+    assert s["slope_last_step"] == pytest.approx(math.log2(0.4 / 0.12))
+    gail = scaling.summarise(rows, "gail", "n")
+    assert [r["model"] for r in gail["ratios"]] == pytest.approx([1.0, 2.0, 4.0])
+    assert gail["model_slope"] == pytest.approx(1.0)
+
+
+def test_fit_terms_recovers_the_cost_of_each_term():
+    a, b, c = 5e-3, 2e-5, 1e-8  # per run, per policy pair, per kernel evaluation
+    sizes = [(500, 1000, 1), (1000, 1000, 1), (4000, 1000, 1), (2000, 250, 1), (2000, 1000, 4)]
+    rows = [
+        dict(n=n, m=m, runs=r, seconds_per_iteration=r * (a + b * n + c * n * (n + m)))
+        for n, m, r in sizes
+    ]
+    fit = scaling.fit_terms(rows, "gmmil")
+    assert (fit["per_run_s"], fit["per_pair_s"], fit["per_kernel_eval_s"]) == pytest.approx(
+        (a, b, c), rel=1e-6
+    )
+    assert fit["max_relative_error"] < 1e-6
+    share = fit["points"][2]["quadratic_share"]  # N = 4000, M = 1000
+    assert share == pytest.approx(c * 4000 * 5000 / rows[2]["seconds_per_iteration"])
+    # GAIL's model has no kernel term: the fit leaves it at zero
+    gail = scaling.fit_terms(rows, "gail")
+    assert gail["per_kernel_eval_s"] == 0.0 and gail["max_relative_error"] > 0.1
+    assert scaling.fit_terms(rows[:2], "gmmil") is None
+
+
+def test_table_reads_both_env_throughput_layouts_and_skips_bad_files(tmp_path):
+    env = dict(device="cpu:cpu", commit="abc1234")
+
+    def row(task, b, ours, raw):
+        return dict(
+            task=task,
+            num_envs=b,
+            ours=dict(steps_per_s=ours),
+            raw_mjx=dict(steps_per_s=raw),
+            ours_over_raw=ours / raw,
+        )
+
+    (tmp_path / "env-throughput-cpu-cpu.json").write_text(
+        json.dumps(
+            dict(
+                environment=env,
+                runs=[dict(results=[row("hopper", 128, 100.0, 200.0)])],
+                results=[row("hopper", 1000, 300.0, 400.0), row("ant", 128, 5.0, 10.0)],
+            )
+        )
+    )
+    s = scaling.summarise(
+        [dict(n=n, m=10, runs=1, seconds_per_iteration=n**2 / 1e6) for n in (100, 200)],
+        "gmmil",
+        "n",
+    )
+    (tmp_path / "scaling-cartpole-cpu-cpu.json").write_text(
+        json.dumps(dict(environment=env, task="cartpole", sweeps=dict(n=dict(gmmil=s))))
+    )
+    (tmp_path / "witness-cpu-cpu.json").write_text("{not json")
+    (tmp_path / "notes.json").write_text("{}")
+    rows, notes = table.collect(tmp_path)
+    # the largest batch per task, whichever layout it came from
+    assert rows["env-throughput"] == [
+        ["hopper", 1000, 300.0, 400.0, 0.75, "cpu:cpu @abc1234"],
+        ["ant", 128, 5.0, 10.0, 0.5, "cpu:cpu @abc1234"],
+    ]
+    assert rows["throughput"] == []  # "env-throughput-…" is not read as "throughput-…"
+    [(task, algo, span, slope_n, *_)] = rows["scaling"]
+    assert (task, algo, span, slope_n) == ("cartpole", "gmmil", "100→200", "2.00 (1.93)")
+    assert any("witness-cpu-cpu.json: unreadable" in n for n in notes)
+    assert any("notes.json: not a known" in n for n in notes)
+    text = table.markdown(["a", "b"], [[1234567.0, None]])
+    assert text.splitlines()[-1] == "| 1,234,567 | – |"
