@@ -3,7 +3,8 @@
 The check runs in a subprocess that sees 4 CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=4``): 4 GMMIL runs of cartpole, one
 compiled chunk, once with the run axis split over the 4 devices (``shard_runs``, the
-default) and once on one device; metrics and parameters must agree.
+default) and once on one device; metrics and parameters must agree. Then the same
+through ``train()`` (two chunks, evaluation, checkpoints).
 """
 
 import json
@@ -35,6 +36,17 @@ for shard in (True, False):
         kl=np.asarray(metrics["kl"]).tolist(),
         params=[np.asarray(x).ravel()[:50].tolist() for x in jax.tree.leaves(state.policy_params)],
     )
+    # The whole host loop too: two chunks (the second one takes the first one's output
+    # shardings), evaluation and checkpoints.
+    import dataclasses, tempfile
+    from gmmil_jax.trainer import train
+    with tempfile.TemporaryDirectory() as tmp:
+        result = train(dataclasses.replace(config, iterations=4, run_dir=tmp, name="r"),
+                       log=lambda _: None)
+    out[str(shard)]["train_params"] = [
+        np.asarray(x).ravel()[:50].tolist() for x in jax.tree.leaves(result.state.policy_params)
+    ]
+    out[str(shard)]["train_eval"] = np.asarray(result.eval_returns).tolist()
 print("RESULT " + json.dumps(out))
 """
 
@@ -62,3 +74,6 @@ def test_runs_sharded_over_four_devices_match_one_device():
         np.testing.assert_allclose(sharded[name], single[name], rtol=1e-5, atol=1e-7)
     for a, b in zip(sharded["params"], single["params"]):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    for a, b in zip(sharded["train_params"], single["train_params"]):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(sharded["train_eval"], single["train_eval"], rtol=1e-5)
