@@ -48,6 +48,17 @@ def gaussian_kernel(
     return jnp.sum(jnp.exp(-d[..., None] / bw), axis=-1)
 
 
+def balanced_block(n: int, block_size: int) -> int:
+    """Rows per block for ``n`` rows in blocks of at most ``block_size``: the same number
+    of blocks, each as even as possible (rounded up to 8 rows), so that padding stays
+    below 8 rows per block instead of up to a whole block (N = 5,000 in blocks of 2,048
+    would pad to 6,144 rows; balanced, to 5,016)."""
+    if n <= block_size:
+        return n
+    blocks = -(-n // block_size)
+    return min(block_size, -(-(-(-n // blocks)) // 8) * 8)
+
+
 def _pad_rows(a: jax.Array, multiple: int) -> tuple[jax.Array, int]:
     n = a.shape[0]
     pad = (-n) % multiple
@@ -68,8 +79,8 @@ def kernel_sums(
     blocks of x, so at most ``block_size × block_size`` kernel values exist at a time.
     """
     w = jnp.ones(x.shape[0], x.dtype) if weights is None else weights.astype(x.dtype)
-    bz = min(block_size, z.shape[0])
-    bx = min(block_size, x.shape[0])
+    bz = balanced_block(z.shape[0], block_size)
+    bx = balanced_block(x.shape[0], block_size)
     zp, nz = _pad_rows(z, bz)
     xp, _ = _pad_rows(x, bx)
     wp, _ = _pad_rows(w, bx)  # padded x rows weigh 0

@@ -440,3 +440,13 @@ def test_sharded_equals_unsharded_on_four_cpu_devices(data, tmp_path):
         assert float(ref[name]) > 0.02, name
         assert rel_err(got[name], ref[name]) <= 1e-5, name
         assert abs(float(got[name]) - float(ref[name])) <= 1e-6 * scale, name
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 100, 2047, 2048, 2049, 5000, 50_000, 51_250])
+@pytest.mark.parametrize("block_size", [16, 2048])
+def test_balanced_blocks_keep_the_block_count_and_pad_little(n, block_size):
+    b = kernels.balanced_block(n, block_size)
+    blocks = -(-n // b)
+    assert 1 <= b <= block_size
+    assert blocks == -(-n // block_size)  # as many blocks as before, none larger
+    assert blocks * b - n < max(8, 8 * blocks) or n <= block_size  # at most 8 padded rows per block
