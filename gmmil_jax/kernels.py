@@ -25,6 +25,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
@@ -97,6 +98,37 @@ def kernel_sums(
 
     out = jax.lax.map(one_z_block, zp.reshape(-1, bz, z.shape[1]))
     return out.reshape(-1)[:nz]
+
+
+def symmetric_kernel_sums(
+    x: jax.Array,
+    bandwidths: jax.Array,
+    weights: jax.Array | None = None,
+    block_size: int = DEFAULT_BLOCK,
+    precision: Any = "highest",
+) -> jax.Array:
+    """``kernel_sums(x, x, …)``: s_l = Σ_i w_i k(x_i, x_l) ``[N]``, at about half the cost.
+
+    k is symmetric, so of the nb × nb blocks of the kernel matrix only those with
+    I ≤ J are evaluated (nb(nb+1)/2 of them, one ``lax.scan`` step each): block K_IJ
+    adds K_IJ w_J to rows I and, off the diagonal, K_IJᵀ w_I to rows J.
+    """
+    w = jnp.ones(x.shape[0], x.dtype) if weights is None else weights.astype(x.dtype)
+    b = balanced_block(x.shape[0], block_size)
+    xp, n = _pad_rows(x, b)
+    wp, _ = _pad_rows(w, b)  # padded rows weigh 0
+    nb = xp.shape[0] // b
+    xb, wb = xp.reshape(nb, b, x.shape[1]), wp.reshape(nb, b)
+    pairs = np.array([(i, j) for i in range(nb) for j in range(i, nb)], np.int32)
+
+    def step(out, ij):
+        i, j = ij[0], ij[1]
+        k = gaussian_kernel(xb[i], xb[j], bandwidths, precision)
+        out = out.at[i].add(k @ wb[j])
+        return out.at[j].add(jnp.where(i != j, wb[i] @ k, 0.0)), None
+
+    out, _ = jax.lax.scan(step, jnp.zeros((nb, b), x.dtype), jnp.asarray(pairs))
+    return out.reshape(-1)[:n]
 
 
 def _sharded_rows(fn, z: jax.Array, mesh: Mesh | None, *replicated):

@@ -450,3 +450,21 @@ def test_balanced_blocks_keep_the_block_count_and_pad_little(n, block_size):
     assert 1 <= b <= block_size
     assert blocks == -(-n // block_size)  # as many blocks as before, none larger
     assert blocks * b - n < max(8, 8 * blocks) or n <= block_size  # at most 8 padded rows per block
+
+
+@pytest.mark.parametrize("n, block_size", [(1, 16), (37, 16), (64, 16), (100, 7), (50, 4096)])
+def test_symmetric_kernel_sums_match_the_full_evaluation(n, block_size):
+    rng = np.random.default_rng(n)
+    x = f32(rng.normal(size=(n, 5)))
+    w = f32(rng.uniform(0.2, 2.0, size=n))
+    dense = np.exp(
+        -((np.asarray(x, np.float64)[:, None] - np.asarray(x, np.float64)[None]) ** 2).sum(-1)[
+            ..., None
+        ]
+        / BW
+    ).sum(-1)
+    want = dense @ np.asarray(w, np.float64)  # s_l = Σ_i w_i k(x_i, x_l), k symmetric
+    sym = jax.jit(kernels.symmetric_kernel_sums, static_argnames=("block_size",))
+    np.testing.assert_allclose(sym(x, f32(BW), w, block_size=block_size), want, rtol=2e-5)
+    full = kernel_sums(x, x, f32(BW), w, block_size=block_size)
+    np.testing.assert_allclose(sym(x, f32(BW), w, block_size=block_size), full, rtol=2e-5)

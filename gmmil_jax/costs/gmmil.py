@@ -84,9 +84,13 @@ def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
         x = features(state.feature_stats, batch.obs, batch.action)
         n = x.shape[0]
         w = jnp.ones(n, x.dtype) if weights is None else weights.reshape(-1)
-        sx, sy = kernels.embedding_sums(
-            x, x, state.expert_x, state.bandwidths, w, state.expert_w, mesh=mesh, **kw
-        )
+        if mesh is None:  # the policy-policy sums are symmetric: half the kernel blocks
+            sx = kernels.symmetric_kernel_sums(x, state.bandwidths, w, **kw)
+            sy = kernels.kernel_sums(x, state.expert_x, state.bandwidths, state.expert_w, **kw)
+        else:
+            sx, sy = kernels.embedding_sums(
+                x, x, state.expert_x, state.bandwidths, w, state.expert_w, mesh=mesh, **kw
+            )
         m = jnp.sum(state.expert_w)
         mmd2 = jnp.dot(w, sx) / n**2 + state.sum_yy / m**2 - 2.0 * jnp.dot(w, sy) / (n * m)
         cost = (sx / n - sy / m) / jnp.sqrt(jnp.maximum(mmd2, 1e-12))
