@@ -17,6 +17,7 @@ without touching what is already saved.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -42,6 +43,22 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {message} (see python -m gmmil_jax.run --help)\n")
 
 
+DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "gmmil_jax" / "xla"
+
+
+def enable_compile_cache(directory: str) -> None:
+    """Point JAX's persistent compilation cache at ``directory`` ('off': leave it off).
+
+    A cached program is the same program (same HLO, same compiler), so results do not
+    change; only the compile seconds in ``summary.json`` fall on a second run. A cache
+    dir the user set for JAX itself (JAX_COMPILATION_CACHE_DIR) wins.
+    """
+    if directory == "off" or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="python -m gmmil_jax.run",
@@ -61,6 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="NAME",
         help="continue run NAME (default: the newest run under --run-dir) from its last checkpoint",
+    )
+    parser.add_argument(
+        "--compile-cache",
+        default=os.environ.get("GMMIL_COMPILE_CACHE", str(DEFAULT_COMPILE_CACHE)),
+        metavar="DIR",
+        help="XLA's persistent compilation cache: a second run of the same configuration "
+        "skips compilation ('off' disables; env GMMIL_COMPILE_CACHE)",
     )
     multi = parser.add_argument_group(
         "several hosts (jax.distributed; one command per host, the same flags on each)"
@@ -111,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
+    enable_compile_cache(args.compile_cache)
     try:
         resume = None
         if args.resume is not None:

@@ -272,3 +272,24 @@ def test_humanoid_on_a_cpu_warns_with_a_time_estimate():
     warning = cpu_warning(preset("humanoid", algo="gmmil"))
     assert warning and "humanoid on a CPU-only machine" in warning and " h here" in warning
     assert cpu_warning(preset("cartpole", algo="gmmil")) is None
+
+
+def test_compile_cache_flag_points_jax_at_the_folder(tmp_path, monkeypatch):
+    import jax
+
+    from gmmil_jax.run import build_parser, enable_compile_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    try:
+        enable_compile_cache("off")
+        assert jax.config.jax_compilation_cache_dir == before
+        enable_compile_cache(str(tmp_path / "xla"))
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xla")
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/elsewhere")  # the user's own wins
+        enable_compile_cache(str(tmp_path / "other"))
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xla")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
+    monkeypatch.setenv("GMMIL_COMPILE_CACHE", str(tmp_path / "env"))
+    assert build_parser().parse_args([]).compile_cache == str(tmp_path / "env")
