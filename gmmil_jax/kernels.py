@@ -43,10 +43,18 @@ def sq_distances(a: jax.Array, b: jax.Array, precision: Any = "highest") -> jax.
 def gaussian_kernel(
     a: jax.Array, b: jax.Array, bandwidths: jax.Array, precision: Any = "highest"
 ) -> jax.Array:
-    """Kernel matrix ``[A, B]``: Σ_σ exp(−‖a_i − b_j‖² / σ)."""
+    """Kernel matrix ``[A, B]``: Σ_σ exp(−‖a_i − b_j‖² / σ).
+
+    The sum over the (few, static) bandwidths is unrolled into ``[A, B]`` terms rather
+    than reduced over a trailing ``[A, B, K]`` axis: XLA's CPU backend vectorises the
+    former and not the latter (4× on the witness, ``benchmarks/NOTES.md``).
+    """
     d = sq_distances(a, b, precision)
-    bw = jnp.asarray(bandwidths, a.dtype)
-    return jnp.sum(jnp.exp(-d[..., None] / bw), axis=-1)
+    inv = 1.0 / jnp.asarray(bandwidths, a.dtype).reshape(-1)
+    out = jnp.exp(-d * inv[0])
+    for i in range(1, inv.shape[0]):
+        out = out + jnp.exp(-d * inv[i])
+    return out
 
 
 def balanced_block(n: int, block_size: int) -> int:
