@@ -74,6 +74,9 @@ def test_runs_sharded_over_four_devices_match_one_device():
         np.testing.assert_allclose(sharded[name], single[name], rtol=1e-5, atol=1e-7)
     for a, b in zip(sharded["params"], single["params"]):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    # Four iterations through CG and line searches: float32 sums in another order (one
+    # run per device against four vmapped) drift by ~1e-6 absolute; a real error (runs
+    # mixed up, a chunk on wrong shardings) moves these parameters by 1e-2 or more.
     for a, b in zip(sharded["train_params"], single["train_params"]):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(sharded["train_eval"], single["train_eval"], rtol=1e-5)
