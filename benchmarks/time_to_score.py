@@ -32,9 +32,8 @@ def time_to_target(config, target_return: float, max_iterations: int) -> dict:
     expert = None if config.algo == "true-reward" else experts.expert_data_for(config)
     keys = seed_keys(config)
     t0 = time.perf_counter()
-    pending = trainer.compile_chunk_async(keys, expert)  # as train() does: overlaps init
     state = trainer.init(keys, expert)
-    compiled = pending.result() if pending else trainer.chunk.lower(state).compile()
+    compiled = trainer.chunk.lower(state).compile()
     jax.block_until_ready(trainer.evaluate(state, keys))  # compile the evaluation too
     compile_s = time.perf_counter() - t0
     train_s = eval_s = 0.0

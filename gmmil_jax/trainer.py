@@ -16,7 +16,6 @@ checkpoints are collective) and process 0 alone writes the run folder.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import os
@@ -108,22 +107,6 @@ class Trainer:
         # Placed again: leaves the compiler left replicated (constant initial biases) are
         # split like the chunk's outputs, so one compiled chunk takes every state.
         return self.place(self._init(*self.place((keys, expert))))
-
-    def compile_chunk_async(
-        self, keys: jax.Array, expert: ExpertData | None = None
-    ) -> concurrent.futures.Future | None:
-        """Compile ``chunk`` from the shapes ``init`` will return, in a background thread,
-        so that the compilation overlaps ``init`` (its own compilation, the first rollout,
-        the median heuristic) instead of following it. On one device only: with several,
-        the state's shardings are known once placed (then None: compile after ``init``).
-        XLA compiles outside Python's lock, so the two proceed on two cores."""
-        if len(jax.devices()) > 1:
-            return None
-        shapes = jax.eval_shape(self._init, keys, expert)
-        pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-        future = pool.submit(lambda: self.chunk.lower(shapes).compile())
-        pool.shutdown(wait=False)
-        return future
 
     def place(self, tree: Any) -> Any:
         """Shard the leading (run) axis of every leaf over the devices.
@@ -736,7 +719,6 @@ def train(
 
     keys = seed_keys(config)
     t0 = time.perf_counter()
-    pending_chunk = trainer.compile_chunk_async(keys, expert)
     state = trainer.init(keys, expert)
     start_iter = 0
     if resume is not None:
@@ -761,10 +743,7 @@ def train(
         log(f"training on the TRUE task reward of {config.env}{shaping} (no imitation)")
 
     t_compile = time.perf_counter()
-    if pending_chunk is not None:
-        compiled_chunk = pending_chunk.result()
-    else:
-        compiled_chunk = trainer.chunk.lower(state).compile()
+    compiled_chunk = trainer.chunk.lower(state).compile()
     compile_s = time.perf_counter() - t_compile
     init_s = t_compile - t0
     eval_keys = trainer.place(jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
