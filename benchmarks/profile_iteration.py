@@ -50,9 +50,8 @@ def expert_for(config) -> tuple[data.ExpertData | None, str]:
         return data.ExpertData(obs, actions, np.ones(shape, np.float32)), "synthetic"
 
 
-def profile(config, repeats: int) -> dict:
+def profile(config, expert, repeats: int) -> dict:
     trainer = Trainer(config)
-    expert, _ = expert_for(config)
     state = jax.tree.map(lambda x: x[0], trainer.init(seed_keys(config), expert))
     cfg, key = trainer.config, jax.random.PRNGKey(1)
 
@@ -137,16 +136,15 @@ def main() -> None:
             if v
         }
         config = preset(task, algo=args.algo, **over)
-        r = profile(config, args.repeats)
+        expert, source = expert_for(config)
+        r = profile(config, expert, args.repeats)
         results.append(
             dict(
                 task=task,
                 algo=args.algo,
                 batch_size=config.batch_size,
-                expert=expert_for(config)[1],
-                expert_pairs=int(
-                    config.num_trajs * envs.spec(task).max_episode_steps // (config.subsample or 1)
-                ),
+                expert=source,
+                expert_pairs=None if expert is None else int(expert.weights[0].sum()),
                 phases=r,
             )
         )
