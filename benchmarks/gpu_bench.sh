@@ -6,6 +6,8 @@
 # so that their compilations use the host's cores; each writes its own JSON).
 # Usage (device tool, repo root, carry [".whl"]):
 #   GMMIL_COMMIT=<rev> timeout 585 bash benchmarks/gpu_bench.sh
+# classic.tar.gz unpacks to classic/<algo>/<task>.json (one file per algorithm, so that the
+# processes never write the same file); report.py and figures.py take those files as they are.
 set -uo pipefail
 exec > >(grep --line-buffered -v warp | tee -a "$OUT/bench.log") 2>&1
 source benchmarks/device_env.sh || exit 1
