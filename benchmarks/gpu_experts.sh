@@ -49,12 +49,12 @@ classic() {
     tar czf "$OUT/classic.tar.gz" -C /tmp classic
   done
 }
-[ -n "${CLASSIC_TASKS:-}" ] && classic &
+if [ -n "${CLASSIC_TASKS:-}" ]; then classic & fi
 
 for task in "$@"; do
   frac=0.12; [ "$task" = humanoid ] && frac=0.3
   one_task "$task" "$frac" &
 done
-while wait -n; do :; done
+wait  # every job: `wait -n` in a loop stopped at the first job that failed
 nvidia-smi --query-gpu=memory.used --format=csv
 ls -la "$OUT"
