@@ -7,6 +7,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
+import numpy as np
+
+from gmmil_jax import envs, experts
+from gmmil_jax.data import ExpertData
 
 
 def best_time(fn: Callable, *args: Any, repeats: int = 3) -> float:
@@ -33,3 +37,27 @@ def result_path(out: str | Path, stem: str, info: dict[str, Any]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     device = info["device"].replace(":", "-").replace(" ", "_")
     return out / f"{stem}-{device}.json"
+
+
+def expert_of_size(task: str, m: int, runs: int) -> tuple[ExpertData, str]:
+    """``ExpertData [runs, m, …]``: the shipped pairs repeated to ``m`` rows (or synthetic)."""
+    spec = envs.spec(task)
+    try:
+        obs, actions = experts.load_demos(task).pairs()
+        source = f"shipped demonstrations ({obs.shape[0]} pairs) repeated to M rows"
+    except (experts.ExpertError, FileNotFoundError):
+        rng = np.random.default_rng(0)
+        obs = rng.standard_normal((m, spec.obs_dim)).astype(np.float32)
+        if spec.discrete:
+            actions = rng.integers(0, spec.action_dim, m).astype(np.int32)
+        else:
+            actions = rng.uniform(spec.action_low, spec.action_high, (m, spec.action_dim))
+            actions = actions.astype(np.float32)
+        source = "synthetic: Gaussian observations, uniform actions (no shipped demonstrations)"
+    idx = np.arange(m) % obs.shape[0]
+
+    def stack(a):
+        return np.ascontiguousarray(np.broadcast_to(a[idx], (runs,) + a[idx].shape))
+
+    weights = np.ones((runs, m), np.float32)
+    return ExpertData(obs=stack(obs), actions=stack(actions), weights=weights), source

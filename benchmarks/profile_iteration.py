@@ -20,8 +20,7 @@ import json
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from common import best_time, compile_timed, result_path
+from common import best_time, compile_timed, expert_of_size, result_path
 
 from gmmil_jax import data, envs, experts
 from gmmil_jax.config import preset
@@ -31,23 +30,14 @@ from gmmil_jax.trpo import fit_value, gae, trpo_step, value_predict
 
 
 def expert_for(config) -> tuple[data.ExpertData | None, str]:
-    """The shipped expert input of ``config``, or a synthetic one of the same shape."""
+    """The shipped expert input of ``config``, or a synthetic one of the protocol's shape."""
     if config.algo == "true-reward":
         return None, "none"
     try:
         return experts.expert_data_for(config), "shipped"
     except experts.ExpertError:
-        spec = envs.spec(config.env)
-        m = config.num_trajs * spec.max_episode_steps // (config.subsample or 1)
-        rng = np.random.default_rng(0)
-        shape = (config.num_seeds, m)
-        actions = (
-            rng.integers(0, spec.action_dim, shape, dtype=np.int32)
-            if spec.discrete
-            else rng.standard_normal((*shape, spec.action_dim), dtype=np.float32)
-        )
-        obs = rng.standard_normal((*shape, spec.obs_dim), dtype=np.float32)
-        return data.ExpertData(obs, actions, np.ones(shape, np.float32)), "synthetic"
+        m = config.num_trajs * envs.spec(config.env).max_episode_steps // (config.subsample or 1)
+        return expert_of_size(config.env, m, config.num_seeds)
 
 
 def profile(config, expert, repeats: int) -> dict:

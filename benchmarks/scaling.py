@@ -41,11 +41,9 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from common import best_time, compile_timed, result_path
+from common import best_time, compile_timed, expert_of_size, result_path
 
-from gmmil_jax import envs, experts
 from gmmil_jax.config import preset
-from gmmil_jax.data import ExpertData
 from gmmil_jax.trainer import Trainer, environment_info, seed_keys
 
 SWEEPS = {"n": "policy pairs N per iteration", "m": "expert pairs M", "runs": "vmapped runs R"}
@@ -122,30 +120,6 @@ def fit_terms(rows: list[dict], algo: str) -> dict | None:
             for r, ti, fi, xi in zip(rows, t, fitted, x)
         ],
     )
-
-
-def expert_of_size(task: str, m: int, runs: int) -> tuple[ExpertData, str]:
-    """``ExpertData [runs, m, …]``: the shipped pairs repeated to ``m`` rows (or synthetic)."""
-    spec = envs.spec(task)
-    try:
-        obs, actions = experts.load_demos(task).pairs()
-        source = f"shipped demonstrations ({obs.shape[0]} pairs) repeated to M rows"
-    except (experts.ExpertError, FileNotFoundError):
-        rng = np.random.default_rng(0)
-        obs = rng.standard_normal((m, spec.obs_dim)).astype(np.float32)
-        if spec.discrete:
-            actions = rng.integers(0, spec.action_dim, m).astype(np.int32)
-        else:
-            actions = rng.uniform(spec.action_low, spec.action_high, (m, spec.action_dim))
-            actions = actions.astype(np.float32)
-        source = "synthetic: Gaussian observations, uniform actions (no shipped demonstrations)"
-    idx = np.arange(m) % obs.shape[0]
-
-    def stack(a):
-        return np.ascontiguousarray(np.broadcast_to(a[idx], (runs,) + a[idx].shape))
-
-    weights = np.ones((runs, m), np.float32)
-    return ExpertData(obs=stack(obs), actions=stack(actions), weights=weights), source
 
 
 def build_runs(task: str, algo: str, n: int, m: int, runs: int, args) -> dict:
