@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One accelerator call that needs no MuJoCo expert: env steps/s of every MuJoCo task
-# beside raw mjx.step (alone on the GPU, so that the ratios are clean), then the
+# beside raw mjx.step under both physics profiles (alone on the GPU, so that the ratios are
+# clean; THROUGHPUT_PHYSICS=faithful for the default profile alone), then the
 # per-phase profile of a GMMIL and a GAIL iteration on hopper and humanoid, beside the
 # classic-control baselines at the paper's protocol (one process per task × algorithm,
 # so that their compilations use the host's cores; each writes its own JSON).
@@ -14,7 +15,7 @@ source benchmarks/device_env.sh || exit 1
 T0=$(date +%s)
 timeout "${THROUGHPUT_TIMEOUT:-270}" python3 benchmarks/env_throughput.py \
   --env ${THROUGHPUT_TASKS:-hopper humanoid ant halfcheetah walker2d reacher} \
-  --num-envs 1000 4000 8000 --length 50 --out "$OUT"
+  --num-envs 1000 4000 8000 --length 50 --physics ${THROUGHPUT_PHYSICS:-faithful fast} --out "$OUT"
 echo "== throughput done at $(( $(date +%s) - T0 )) s"
 # Witness block sizes (launch overhead against intermediate size), humanoid's and hopper's D.
 timeout 100 python3 benchmarks/witness.py --m 12000 --block 2048 4096 8192 --rff-features 1024 --out "$OUT"
