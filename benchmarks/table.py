@@ -14,6 +14,8 @@ row per device and setting, the device and commit of each file beside its figure
 - ``profile-*``: one iteration's time and its split over rollout, cost, GAE, TRPO and
   the value fit;
 - ``time-to-score-*``: training seconds (compile apart) and env steps to the target;
+- ``peer-imitation-*``: the peer's (``imitation``'s GAIL) training seconds and env steps
+  to the same target return, per seed (``benchmarks/peer_imitation.py``);
 - ``scaling-*``: the log-log slopes of iteration time against N, M and R, beside the
   work model's (R·N·(N+M) for GMMIL, R·N otherwise).
 
@@ -137,6 +139,29 @@ def time_to_score_rows(doc: dict) -> list[Row]:
     return rows
 
 
+def peer_rows(doc: dict) -> list[Row]:
+    """Per seed of a peer run: training seconds and env steps to the target (or "not reached")."""
+    env = doc.get("environment", {})
+    threads = env.get("torch_threads")
+    where = env.get("torch_device", "?") + (f", {threads} threads" if threads else "")
+    rows = []
+    for r in doc.get("seeds", []):
+        got = r.get("reached") or {}
+        rows.append(
+            [
+                doc.get("task", "?"),
+                doc.get("peer", "?"),
+                r["seed"],
+                doc.get("target_return"),
+                got.get("env_steps", "not reached"),
+                got.get("train_s"),
+                where,
+                _where(doc),
+            ]
+        )
+    return rows
+
+
 def scaling_rows(doc: dict) -> list[Row]:
     sweeps, fits = doc.get("sweeps", {}), doc.get("fits", {})
     algos = sorted({a for s in sweeps.values() for a in s})
@@ -223,6 +248,20 @@ KINDS: dict[str, tuple[str, list[str], Callable[[dict], list[Row]]]] = {
             "device @commit",
         ],
         time_to_score_rows,
+    ),
+    "peer-imitation": (
+        "Peer: imitation's GAIL, time to the same target (training seconds only)",
+        [
+            "task",
+            "peer",
+            "seed",
+            "target",
+            "env steps",
+            "train s",
+            "torch",
+            "device @commit",
+        ],
+        peer_rows,
     ),
     "scaling": (
         "Scaling: log-log slope of iteration time, measured (work model)",

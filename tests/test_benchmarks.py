@@ -90,6 +90,20 @@ def test_table_reads_both_env_throughput_layouts_and_skips_bad_files(tmp_path):
     (tmp_path / "scaling-cartpole-cpu-cpu.json").write_text(
         json.dumps(dict(environment=env, task="cartpole", sweeps=dict(n=dict(gmmil=s))))
     )
+    (tmp_path / "peer-imitation-gail-cartpole-cpu-cpu.json").write_text(
+        json.dumps(
+            dict(
+                environment=dict(env, torch_device="cpu", torch_threads=2),
+                task="cartpole",
+                peer="imitation GAIL",
+                target_return=195.0,
+                seeds=[
+                    dict(seed=0, reached=dict(env_steps=65536, train_s=33.7)),
+                    dict(seed=1, reached=None),
+                ],
+            )
+        )
+    )
     (tmp_path / "witness-cpu-cpu.json").write_text("{not json")
     (tmp_path / "notes.json").write_text("{}")
     rows, notes = table.collect(tmp_path)
@@ -101,6 +115,19 @@ def test_table_reads_both_env_throughput_layouts_and_skips_bad_files(tmp_path):
     assert rows["throughput"] == []  # "env-throughput-…" is not read as "throughput-…"
     [(task, algo, span, slope_n, *_)] = rows["scaling"]
     assert (task, algo, span, slope_n) == ("cartpole", "gmmil", "100→200", "2.00 (1.93)")
+    assert rows["peer-imitation"] == [
+        ["cartpole", "imitation GAIL", 0, 195.0, 65536, 33.7, "cpu, 2 threads", "cpu:cpu @abc1234"],
+        [
+            "cartpole",
+            "imitation GAIL",
+            1,
+            195.0,
+            "not reached",
+            None,
+            "cpu, 2 threads",
+            "cpu:cpu @abc1234",
+        ],
+    ]
     assert any("witness-cpu-cpu.json: unreadable" in n for n in notes)
     assert any("notes.json: not a known" in n for n in notes)
     text = table.markdown(["a", "b"], [[1234567.0, None]])
