@@ -139,6 +139,8 @@ class TrainConfig:
     """Parallel environments per run."""
     rollout_length: int = 100
     """Steps per environment per iteration (batch = num_envs × rollout_length)."""
+    spread_starts: bool = True
+    """Desynchronise the training copies: each starts with a random step counter in [0, limit), so batches cover every phase of the episodes instead of one window of all of them (gmmil_jax.envs.wrappers); off reproduces the lockstep copies of results before this option."""
     gamma: float = 0.995
     """Discount factor γ."""
     gae_lambda: float = 0.97

@@ -86,7 +86,12 @@ class Trainer:
         validate(config)
         self.config = config
         # One physics profile for the rollout and the evaluation (config.physics).
-        self.env = envs.make(config.env, num_envs=config.num_envs, physics=config.physics)
+        self.env = envs.make(
+            config.env,
+            num_envs=config.num_envs,
+            physics=config.physics,
+            spread_starts=config.spread_starts,
+        )
         self.eval_env = envs.make(config.env, num_envs=config.eval_episodes, physics=config.physics)
         self.spec = self.env.spec
         self.policy = make_policy(
@@ -272,7 +277,8 @@ class Trainer:
         )
         state, metrics = self.policy_update(state, batch, k_upd)
         cost_state, cost_metrics = self.cost.update(state.cost_state, batch)
-        finished = jnp.sum(batch.done)
+        # Whole episodes only: the shortened first episodes of spread starts report length 0.
+        finished = jnp.sum(batch.episode_length > 0)
         metrics.update(
             train_return=jnp.where(
                 finished > 0, jnp.sum(batch.episode_return) / jnp.maximum(finished, 1), jnp.nan

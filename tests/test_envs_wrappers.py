@@ -104,3 +104,47 @@ def test_brax_training_wrappers_accept_the_raw_tasks():
         state = step(state, jnp.ones(5, jnp.int32))
     assert state.obs.shape == (5, 4)
     assert np.all(np.asarray(state.info["steps"]) == 3)
+
+
+def test_spread_starts_desynchronise_the_copies_and_leave_short_episodes_out():
+    # Lockstep copies (issue 15): with spread starts each copy's step counter begins
+    # uniformly in [0, limit), its first episode is cut at limit − u_i (truncated,
+    # bootstrapped), and from then on the copies are at spread phases of their episodes.
+    limit, n = 200, 400
+    env = envs.make("mountaincar", num_envs=n, spread_starts=True)
+    state = env.reset(jax.random.PRNGKey(3))
+    u = np.asarray(state.info["steps"])
+    assert u.min() >= 0 and u.max() < limit
+    # roughly uniform: every quarter of [0, limit) holds 25% ± 7% of the copies
+    quarters = np.histogram(u, bins=4, range=(0, limit))[0] / n
+    assert np.all(np.abs(quarters - 0.25) < 0.07), quarters
+    assert np.array_equal(np.asarray(state.info["whole"]), (u == 0).astype(np.float32))
+    # pushing right never reaches the goal: every episode ends by truncation
+    hist = _run(env, lambda t: jnp.full(n, 2, jnp.int32), limit + 10, key=3)
+    trunc = np.array([np.asarray(nx.info["truncated"]) for _, nx in hist])
+    first_cut = trunc.argmax(axis=0)  # index of each copy's first truncation
+    np.testing.assert_array_equal(first_cut, limit - u - 1)
+    lengths = np.array([np.asarray(nx.metrics["episode_length"]) for _, nx in hist])
+    # the shortened first episodes (u > 0) are not reported; whole ones report `limit`
+    cut = lengths[first_cut, np.arange(n)]
+    np.testing.assert_array_equal(cut, np.where(u == 0, limit, 0))
+    # after the first cut the counters stay spread: they equal (t + u) mod limit
+    steps_late = np.asarray(hist[-1][1].info["steps"])
+    np.testing.assert_array_equal(steps_late, (u + limit + 10) % limit)
+    assert len(np.unique(steps_late)) > limit // 2
+
+
+def test_lockstep_is_the_default_of_make_and_spread_starts_the_trainer_default():
+    from gmmil_jax.config import preset
+    from gmmil_jax.trainer import Trainer
+
+    state = envs.make("cartpole", num_envs=50).reset(jax.random.PRNGKey(0))
+    assert np.all(np.asarray(state.info["steps"]) == 0)
+    config = preset("mountaincar", algo="true-reward", num_envs=50, iterations=1)
+    trainer = Trainer(config)
+    assert trainer.env.spread_starts and not trainer.eval_env.spread_starts
+    ts = trainer.init(jax.random.PRNGKey(0)[None])
+    # the initial policy rarely reaches mountaincar's goal: after init's rollouts the
+    # counters are still spread over [0, 200) (in lockstep they would all be equal)
+    steps = np.asarray(ts.env_state.info["steps"])[0]
+    assert len(np.unique(steps)) > 40, steps

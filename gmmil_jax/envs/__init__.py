@@ -102,7 +102,15 @@ def spec(name: str, physics: str = "faithful") -> TaskSpec:
 
 
 def make(
-    name: str, num_envs: int = 1, max_episode_steps: int | None = None, physics: str = "faithful"
+    name: str,
+    num_envs: int = 1,
+    max_episode_steps: int | None = None,
+    physics: str = "faithful",
+    spread_starts: bool = False,
 ) -> BatchedEnv:
-    """``num_envs`` auto-resetting copies of task ``name`` with its time limit."""
-    return BatchedEnv(make_raw(name, physics), num_envs, max_episode_steps)
+    """``num_envs`` auto-resetting copies of task ``name`` with its time limit.
+
+    ``spread_starts``: desynchronise the copies' episodes (random initial step counters,
+    see ``gmmil_jax.envs.wrappers``); for training batches, not for evaluation.
+    """
+    return BatchedEnv(make_raw(name, physics), num_envs, max_episode_steps, spread_starts)

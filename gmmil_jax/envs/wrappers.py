@@ -14,12 +14,26 @@ keeps its own bookkeeping in ``state.info``:
 ``final_obs``          [B, obs]    observation reached by this step, *before* reset
 ``steps``              [B] i32     steps taken in the current episode
 ``return``             [B] f32     undiscounted return so far in the current episode
+``whole``              [B] f32     1 where the current episode started at step 0 (0 for
+                                   the shortened first episode of a spread start)
 ``key``                [B, 2]      per-environment PRNG keys for resets
 =====================  ==========  ===================================================
 
 ``state.done`` is ``terminated | truncated``; ``state.obs`` is already the reset
 observation where ``done``. ``state.metrics`` holds ``episode_return`` and
-``episode_length``: the finished episode's figures where ``done``, else 0.
+``episode_length``: the finished episode's figures where ``done`` and the episode was
+whole, else 0 (so ``episode_length > 0`` marks the finished whole episodes).
+
+**Spread starts** (``spread_starts=True``, the training environment): copies stepped in
+lockstep from a common reset see the same window of every episode in every batch (with
+1,000 copies × 50 steps and a 1,000-step limit, halfcheetah's batches would all be steps
+0–49, then 50–99, ...). So ``reset`` gives copy i a step counter ``u_i ~ U{0, …, limit−1}``:
+its first episode starts from a fresh reset state as usual but is truncated after
+``limit − u_i`` steps. Truncation is bootstrapped (``final_obs``), so the cut costs the
+learner nothing, and from then on the copies' episode phases are spread uniformly over
+``[0, limit)``, as in a pipeline that samples whole episodes. The shortened episodes are
+left out of the episode statistics (``whole``). Evaluation environments keep
+``spread_starts=False``: every copy plays one whole episode from step 0.
 """
 
 from __future__ import annotations
@@ -33,12 +47,19 @@ from gmmil_jax.envs.base import Env, State, TaskSpec
 class BatchedEnv(Env):
     """``num_envs`` auto-resetting copies of ``env`` with a time limit."""
 
-    def __init__(self, env: Env, num_envs: int, max_episode_steps: int | None = None):
+    def __init__(
+        self,
+        env: Env,
+        num_envs: int,
+        max_episode_steps: int | None = None,
+        spread_starts: bool = False,
+    ):
         if num_envs <= 0:
             raise ValueError(f"num_envs must be positive, got {num_envs}")
         self.env = env
         self.num_envs = num_envs
         self.max_episode_steps = int(max_episode_steps or env.spec.max_episode_steps)
+        self.spread_starts = bool(spread_starts)
 
     @property
     def spec(self) -> TaskSpec:
@@ -61,17 +82,25 @@ class BatchedEnv(Env):
         return self.env.unwrapped
 
     def reset(self, key: jax.Array) -> State:
-        """Reset all copies; ``key`` is one PRNG key."""
-        keys = jax.random.split(key, self.num_envs + 1)
-        state = jax.vmap(self.env.reset)(keys[1:])
+        """Reset all copies; ``key`` is one PRNG key.
+
+        Step counters start at 0, or (``spread_starts``) uniformly in ``[0, limit)``.
+        """
+        keys = jax.random.split(key, self.num_envs + 2)
+        state = jax.vmap(self.env.reset)(keys[2:])
         zeros = jnp.zeros(self.num_envs, jnp.float32)
+        if self.spread_starts:
+            steps = jax.random.randint(keys[1], (self.num_envs,), 0, self.max_episode_steps)
+        else:
+            steps = jnp.zeros(self.num_envs, jnp.int32)
         info = dict(state.info)
         info.update(
             terminated=zeros,
             truncated=zeros,
             final_obs=state.obs,
-            steps=jnp.zeros(self.num_envs, jnp.int32),
+            steps=steps.astype(jnp.int32),
             **{"return": zeros},
+            whole=(steps == 0).astype(jnp.float32),
             key=jax.random.split(keys[0], self.num_envs),
         )
         metrics = dict(state.metrics, episode_return=zeros, episode_length=zeros)
@@ -86,7 +115,7 @@ class BatchedEnv(Env):
                 f"(leading axis), got shape {action.shape}"
             )
         info = state.info
-        wrapper_keys = ("terminated", "truncated", "final_obs", "steps", "return", "key")
+        wrapper_keys = ("terminated", "truncated", "final_obs", "steps", "return", "whole", "key")
         inner_info = {k: v for k, v in info.items() if k not in wrapper_keys}
         inner_metrics = {
             k: v for k, v in state.metrics.items() if k not in ("episode_return", "episode_length")
@@ -119,12 +148,15 @@ class BatchedEnv(Env):
             final_obs=nxt.obs,
             steps=jnp.where(done > 0, 0, steps).astype(jnp.int32),
             **{"return": jnp.where(done > 0, 0.0, ep_return).astype(jnp.float32)},
+            whole=jnp.where(done > 0, 1.0, info["whole"]).astype(jnp.float32),
             key=split[:, 0],
         )
+        # The episode length counts from the copy's reset, also for a shortened first one.
+        counted = (done > 0) & (info["whole"] > 0)
         metrics = dict(nxt.metrics)
         metrics.update(
-            episode_return=jnp.where(done > 0, ep_return, 0.0).astype(jnp.float32),
-            episode_length=jnp.where(done > 0, steps, 0).astype(jnp.float32),
+            episode_return=jnp.where(counted, ep_return, 0.0).astype(jnp.float32),
+            episode_length=jnp.where(counted, steps, 0).astype(jnp.float32),
         )
         return nxt.replace(
             pipeline_state=reset_pipeline,
