@@ -309,7 +309,7 @@ class _Task:
 
     def __init__(self, name):
         self.name = name
-        self.env = MUJOCO_TASKS[name]()
+        self.env = MUJOCO_TASKS[name](backend="mjx")  # MJX against the C engine
         self.genv = _gym_env(name)
         self.traces = 0
 
@@ -600,7 +600,7 @@ def test_batched_hopper_through_wrapper(tasks):
     """
     t = tasks("hopper")
     assert envs.make("hopper", num_envs=2).max_episode_steps == 1000
-    env = envs.make("hopper", num_envs=2, max_episode_steps=2)
+    env = envs.make("hopper", num_envs=2, max_episode_steps=2, backend="mjx")
     assert env.spec == t.env.spec and env.backend == "mjx"
     _gym_set(t.genv, t.genv.init_qpos, t.genv.init_qvel)
     inner = _state_from_gym(t.genv, t.env)

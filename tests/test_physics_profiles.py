@@ -96,7 +96,9 @@ def test_fast_changes_only_solver_effort_and_contacts(name):
     faithful, fast = envs.make_raw(name), envs.make_raw(name, physics="fast")
     assert faithful.spec.physics_profile == "faithful" and fast.spec.physics_profile == "fast"
     assert dataclasses.replace(fast.spec, physics_profile="faithful") == faithful.spec
-    assert faithful.spec == MUJOCO_TASKS[name].spec  # the default is the class's own spec
+    # the default is the class's own spec, on the backend "auto" chose (C engine on a CPU)
+    auto = envs.resolve_backend("auto")
+    assert faithful.spec == dataclasses.replace(MUJOCO_TASKS[name].spec, backend=auto)
     assert envs.make(name, num_envs=2, physics="fast").spec == fast.spec
     assert fast.frame_skip == faithful.frame_skip and fast.dt == faithful.dt
     a, b = _model_fields(faithful.mj_model), _model_fields(fast.mj_model)
@@ -141,7 +143,8 @@ def _contact_pairs(m: mujoco.MjModel) -> set[tuple[int, int]]:
 
 # --------------------------------------------------------------- config, trainer, CLI
 def test_config_carries_one_profile_to_every_environment(tmp_path):
-    from gmmil_jax.trainer import Trainer, cpu_warning
+    from gmmil_jax.runs import cpu_warning
+    from gmmil_jax.trainer import Trainer
 
     config = preset(
         "hopper",

@@ -12,6 +12,11 @@ Raw single-environment tasks (no time limit) come from ``make_raw``; both follow
 humanoid without self-collisions; what each task changes is in ``gmmil_jax.envs.mujoco``).
 The classic tasks and ``brax:`` tasks have only ``"faithful"``. ``spec.physics_profile``
 says which one an instance runs.
+
+``backend`` picks who integrates a MuJoCo task (``gmmil_jax.envs.engines``): ``"mjx"``,
+``"mujoco"`` (MuJoCo's C engine, stepped from inside the compiled program) or ``"auto"``
+(the default: the C engine on a CPU platform, MJX on an accelerator). The classic tasks
+are pure JAX and take only ``"auto"``. ``spec.backend`` says which one an instance runs.
 """
 
 from __future__ import annotations
@@ -27,20 +32,25 @@ from gmmil_jax.envs.base import (
     check_physics_profile,
 )
 from gmmil_jax.envs.classic import CLASSIC_TASKS
+from gmmil_jax.envs.engines import BACKENDS, PhysicsError, check_backend, resolve_backend
 from gmmil_jax.envs.mujoco import MUJOCO_TASKS, make_brax_task
 from gmmil_jax.envs.wrappers import BatchedEnv
 
 __all__ = [
+    "BACKENDS",
     "PHYSICS_PROFILES",
+    "PhysicsError",
     "Env",
     "State",
     "TaskSpec",
     "BatchedEnv",
     "check_action",
+    "check_backend_for",
     "check_physics",
     "make",
     "make_raw",
     "names",
+    "resolve_backend",
     "spec",
 ]
 
@@ -82,23 +92,45 @@ def check_physics(name: str, physics: str) -> None:
     )
 
 
-def make_raw(name: str, physics: str = "faithful") -> Env:
+def check_backend_for(name: str, backend: str) -> None:
+    """Raise a one-line ``ValueError`` unless task ``name`` can run on ``backend`` (no build)."""
+    check_backend(backend)
+    if backend == "auto":
+        return
+    if name.startswith("brax:"):
+        if backend == "mjx":
+            return
+        why = "brax's environments run on MJX only"
+    else:
+        _lookup(name)
+        if name in MUJOCO_TASKS:
+            return
+        why = "it is a classic-control task in pure JAX, with no physics engine to choose"
+    raise ValueError(
+        f"physics backend {backend!r} is for the MuJoCo tasks ({', '.join(MUJOCO_TASKS)}); "
+        f"'{name}' takes only 'auto': {why}"
+    )
+
+
+def make_raw(name: str, physics: str = "faithful", backend: str = "auto") -> Env:
     """The single-environment task, without time limit or auto-reset.
 
     ``"brax:<name>"`` wraps brax's own MJX environment ``<name>`` (brax semantics).
     ``physics``: ``"faithful"`` or (MuJoCo tasks) ``"fast"``; anything else is a
-    ``ValueError`` naming the valid profiles (``check_physics``).
+    ``ValueError`` naming the valid profiles (``check_physics``). ``backend``: ``"auto"``,
+    ``"mjx"`` or ``"mujoco"`` (MuJoCo tasks; ``check_backend_for``).
     """
     check_physics(name, physics)
+    check_backend_for(name, backend)
     if name.startswith("brax:"):
         return make_brax_task(name[len("brax:") :])
     factory = _lookup(name)
-    return factory(physics=physics) if name in MUJOCO_TASKS else factory()
+    return factory(physics=physics, backend=backend) if name in MUJOCO_TASKS else factory()
 
 
-def spec(name: str, physics: str = "faithful") -> TaskSpec:
+def spec(name: str, physics: str = "faithful", backend: str = "auto") -> TaskSpec:
     """Static description of task ``name`` under physics profile ``physics``."""
-    return make_raw(name, physics).spec
+    return make_raw(name, physics, backend).spec
 
 
 def make(
@@ -107,10 +139,11 @@ def make(
     max_episode_steps: int | None = None,
     physics: str = "faithful",
     spread_starts: bool = False,
+    backend: str = "auto",
 ) -> BatchedEnv:
     """``num_envs`` auto-resetting copies of task ``name`` with its time limit.
 
     ``spread_starts``: desynchronise the copies' episodes (random initial step counters,
     see ``gmmil_jax.envs.wrappers``); for training batches, not for evaluation.
     """
-    return BatchedEnv(make_raw(name, physics), num_envs, max_episode_steps, spread_starts)
+    return BatchedEnv(make_raw(name, physics, backend), num_envs, max_episode_steps, spread_starts)

@@ -70,6 +70,9 @@ class TaskSpec:
     solver, iterations and contacts; 'fast' (MuJoCo tasks only) is measured against it in
     benchmarks/NOTES.md. Recorded in every run's config.json (task spec) and in every
     expert record, so that results of the two profiles stay apart."""
+    backend: str = "jax"
+    """Who integrates the physics (``gmmil_jax.envs.engines``): 'jax' (the classic tasks'
+    own JAX dynamics), 'mjx' or 'mujoco' (MuJoCo's C engine); recorded like the profile."""
 
 
 class TaskEnv(Env):

@@ -110,6 +110,7 @@ import numpy as np
 from mujoco import mjx
 
 from gmmil_jax.envs.base import State, TaskEnv, TaskSpec, check_action, check_physics_profile
+from gmmil_jax.envs.engines import CEngine, HostData, resolve_backend
 
 __all__ = [
     "MUJOCO_TASKS",
@@ -143,14 +144,14 @@ def gymnasium_asset_path(xml_file: str) -> str:
     return path
 
 
-def _cfrc_ext(d: mjx.Data) -> jax.Array:
+def _cfrc_ext(d: mjx.Data | HostData) -> jax.Array:
     """``cfrc_ext [nbody, 6]`` (MJX keeps it, like ``cinert``, in the JAX-specific ``_impl``)."""
-    return d._impl.cfrc_ext
+    return d.cfrc_ext if isinstance(d, HostData) else d._impl.cfrc_ext
 
 
-def _cinert(d: mjx.Data) -> jax.Array:
+def _cinert(d: mjx.Data | HostData) -> jax.Array:
     """``cinert [nbody, 10]`` from the JAX-specific part of the data."""
-    return d._impl.cinert
+    return d.cinert if isinstance(d, HostData) else d._impl.cinert
 
 
 def _body_id(model: mujoco.MjModel, name: str) -> int:
@@ -195,20 +196,26 @@ class FastPhysics:
 class _MujocoTask(TaskEnv):
     """Shared plumbing: model loading, physics step, State construction.
 
-    Subclasses set ``spec``, ``xml_file``, ``frame_skip``, ``needs_cfrc_ext`` and the hooks
-    ``sample_qpos_qvel``, ``_obs`` and ``_reward_terminated``.
+    Subclasses set ``spec``, ``xml_file``, ``frame_skip``, ``needs_cfrc_ext``,
+    ``host_fields`` and the hooks ``sample_qpos_qvel``, ``_obs`` and ``_reward_terminated``.
+    ``backend`` picks who integrates (``gmmil_jax.envs.engines``): ``"mjx"`` (the data is
+    an ``mjx.Data``) or ``"mujoco"`` (MuJoCo's C engine; a ``HostData`` with the fields in
+    ``host_fields``); ``"auto"`` resolves by platform.
     """
 
     spec: TaskSpec
     xml_file: str
     frame_skip: int
     needs_cfrc_ext: bool = False
+    host_fields: tuple[str, ...] = ("qpos", "qvel")
+    """``MjData`` fields the observation and reward read (the C engine copies only these)."""
 
     fast_physics: FastPhysics = FastPhysics(iterations=1, ls_iterations=4)
     """What ``physics="fast"`` changes in this task's model (see the module docstring)."""
 
-    def __init__(self, physics: str = "faithful"):
+    def __init__(self, physics: str = "faithful", backend: str = "auto"):
         check_physics_profile(physics)
+        backend = resolve_backend(backend)
         model = mujoco.MjModel.from_xml_path(gymnasium_asset_path(self.xml_file))
         self._configure(model)
         if physics == "fast":
@@ -223,11 +230,18 @@ class _MujocoTask(TaskEnv):
             action_low=float(ranges[0, 0]),
             action_high=float(ranges[0, 1]),
             physics_profile=physics,
+            backend=backend,
         )
         if model.nu != self.spec.action_dim:
             raise ValueError(f"{self.spec.name}: model has {model.nu} actuators")
         self.mj_model = model
         self.mjx_model = mjx.put_model(model, impl="jax")
+        self.backend_name = backend
+        self.engine = (
+            CEngine(model, self.spec.name, self.frame_skip, self.host_fields, self.needs_cfrc_ext)
+            if backend == "mujoco"
+            else None
+        )
         self.dt = float(model.opt.timestep) * self.frame_skip
         self._qpos0 = np.asarray(model.qpos0, dtype=np.float32)
 
@@ -265,8 +279,10 @@ class _MujocoTask(TaskEnv):
         return jax.random.uniform(key, shape, jnp.float32, minval=-scale, maxval=scale)
 
     # --- physics -------------------------------------------------------------------
-    def physics_step(self, d: mjx.Data, action: jax.Array) -> mjx.Data:
-        """``ctrl = action``; ``frame_skip`` MJX steps; then the post-constraint RNE if used."""
+    def physics_step(self, d: mjx.Data | HostData, action: jax.Array) -> mjx.Data | HostData:
+        """``ctrl = action``; ``frame_skip`` physics steps; then the post-constraint RNE if used."""
+        if self.engine is not None:
+            return self.engine.step(d, action)
         d = d.replace(ctrl=jnp.asarray(action, jnp.float32))
         d = jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.mjx_model, d), d)
         if self.needs_cfrc_ext:
@@ -287,8 +303,14 @@ class _MujocoTask(TaskEnv):
                 f"{self.spec.name}: expected qpos ({self.nq},) and qvel ({self.nv},), "
                 f"got {qpos.shape} and {qvel.shape}."
             )
-        d = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
-        d = mjx.forward(self.mjx_model, d)
+        if self.engine is not None:
+            d = self.engine.forward(qpos, qvel)
+        else:
+            d = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
+            d = mjx.forward(self.mjx_model, d)
+        return self._state_at(d)
+
+    def _state_at(self, d: mjx.Data | HostData) -> State:
         return State(
             pipeline_state=d,
             obs=self._obs(d).astype(jnp.float32),
@@ -300,6 +322,14 @@ class _MujocoTask(TaskEnv):
 
     def reset(self, rng: jax.Array) -> State:
         return self.from_qpos_qvel(*self.sample_qpos_qvel(rng))
+
+    def reset_if(self, rng: jax.Array, done: jax.Array) -> State:
+        """``reset(rng)`` where ``done``; elsewhere any state of the right type (the batch
+        wrapper keeps the stepped one there). The C engine computes only the ``done`` rows."""
+        if self.engine is None:
+            return self.reset(rng)
+        qpos, qvel = self.sample_qpos_qvel(rng)
+        return self._state_at(self.engine.reset_if(done > 0, qpos, qvel))
 
     def step(self, state: State, action: jax.Array) -> State:
         check_action(self.spec, action)
@@ -338,9 +368,10 @@ class Reacher(_MujocoTask):
     )
     xml_file = "reacher.xml"
     frame_skip = 2
+    host_fields = ("qpos", "qvel", "xpos")
 
-    def __init__(self, physics: str = "faithful"):
-        super().__init__(physics)
+    def __init__(self, physics: str = "faithful", backend: str = "auto"):
+        super().__init__(physics, backend)
         self._tip = _body_id(self.mj_model, "fingertip")
         self._target = _body_id(self.mj_model, "target")
 
@@ -500,9 +531,10 @@ class Ant(_MujocoTask):
     xml_file = "ant.xml"
     frame_skip = 5
     needs_cfrc_ext = True
+    host_fields = ("qpos", "qvel", "xpos", "cfrc_ext")
 
-    def __init__(self, physics: str = "faithful"):
-        super().__init__(physics)
+    def __init__(self, physics: str = "faithful", backend: str = "auto"):
+        super().__init__(physics, backend)
         self._torso = _body_id(self.mj_model, "torso")
 
     def sample_qpos_qvel(self, key):
@@ -557,12 +589,13 @@ class Humanoid(_MujocoTask):
     xml_file = "humanoid.xml"
     frame_skip = 5
     needs_cfrc_ext = True
+    host_fields = ("qpos", "qvel", "xipos", "cinert", "cvel", "qfrc_actuator", "cfrc_ext")
     # 109 of its 138 candidate contacts come from limb-limb pairs (in gymnasium's XML
     # every geom collides with every one of a non-adjacent body); the 29 with the floor stay.
     fast_physics = FastPhysics(iterations=1, ls_iterations=4, floor_contacts_only=True)
 
-    def __init__(self, physics: str = "faithful"):
-        super().__init__(physics)
+    def __init__(self, physics: str = "faithful", backend: str = "auto"):
+        super().__init__(physics, backend)
         mass = np.asarray(self.mj_model.body_mass, dtype=np.float64)
         self._mass_weights = (mass / mass.sum()).astype(np.float32)
 

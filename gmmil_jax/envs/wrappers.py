@@ -132,7 +132,11 @@ class BatchedEnv(Env):
         ep_return = info["return"] + nxt.reward
 
         split = jax.vmap(lambda k: jax.random.split(k, 2))(info["key"])
-        fresh = jax.vmap(self.env.reset)(split[:, 1])
+        reset_if = getattr(self.env, "reset_if", None)
+        if reset_if is not None:  # host engines reset only the finished copies
+            fresh = jax.vmap(reset_if)(split[:, 1], done)
+        else:
+            fresh = jax.vmap(self.env.reset)(split[:, 1])
 
         def pick(new, old):
             mask = done.reshape(done.shape + (1,) * (old.ndim - 1)) > 0

@@ -1,0 +1,292 @@
+"""Who integrates a MuJoCo task's physics: MJX (on device) or MuJoCo's C engine (on the host).
+
+A MuJoCo task (``gmmil_jax.envs.mujoco``) defines its observation, reward, termination,
+reset distribution and frame skip once, as JAX functions of a *data* object with the
+fields of ``mujoco.MjData`` it reads (``qpos``, ``qvel``, ``xpos``, ``xipos``, ``cvel``,
+``qfrc_actuator``, ``cinert``, ``cfrc_ext``). An engine supplies that data:
+
+========  ==========================================================================
+backend   what integrates
+========  ==========================================================================
+``mjx``   ``mjx.step`` × frame_skip (float32, compiled, vmapped; built for accelerators)
+``mujoco``  MuJoCo's C engine, the one gymnasium steps (float64), called from inside the
+          compiled program: one ``jax.pure_callback`` per batched env step, whatever the
+          batch (environments × vmapped runs), stepping every copy with ``mj_step(nstep=
+          frame_skip)`` (+ ``mj_rnePostConstraint`` where ``cfrc_ext`` is observed, as
+          gymnasium's ``do_simulation``) on a thread pool of one thread per core
+``auto``  ``mujoco`` where JAX's default platform is the CPU, else ``mjx``
+========  ==========================================================================
+
+The C engine's state lives in the JAX carry as ``HostData.state``: the float64 vector of
+``mjSTATE_FULLPHYSICS | mjSTATE_WARMSTART`` (time, qpos, qvel, act, ..., and the solver's
+warm start, which gymnasium's persistent ``MjData`` carries from step to step), stored as
+its bit pattern in ``uint32 [2 n]`` so that JAX's float32 never rounds it. The fields the
+task reads are float32 copies of what ``mj_step`` left in the ``MjData`` (the integrator's
+last evaluation, exactly as gymnasium reads them). So a trajectory on this backend is
+gymnasium's trajectory to float64 round-off (``tests/test_envs_engines.py``), and runs,
+checkpoints and ``vmap`` treat the state like any other array.
+
+Resets go through the host only for the copies that need one: ``reset_if(key, done)``
+samples ``(qpos, qvel)`` in JAX and runs ``mj_resetData`` + ``mj_forward`` on the rows
+where ``done`` (gymnasium's ``reset``), leaving zeros elsewhere (``BatchedEnv`` keeps the
+stepped data there). A step that MuJoCo reports unstable (``mjWARN_BADQACC``: NaN, Inf or
+huge accelerations, after which MuJoCo silently resets that copy) raises
+``PhysicsError`` naming the task, the copy and MuJoCo's message; the compiled program
+fails and the host loop stops with its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Sequence
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+__all__ = [
+    "BACKENDS",
+    "HOST_FIELDS",
+    "CEngine",
+    "HostData",
+    "PhysicsError",
+    "check_backend",
+    "resolve_backend",
+]
+
+BACKENDS = ("auto", "mjx", "mujoco")
+"""Physics backends of the MuJoCo tasks (``envs.make(..., backend=...)``, ``--backend``)."""
+
+HOST_FIELDS = ("qpos", "qvel", "xpos", "xipos", "cvel", "qfrc_actuator", "cinert", "cfrc_ext")
+"""``MjData`` fields a task may read (each task names the ones it needs)."""
+
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS | mujoco.mjtState.mjSTATE_WARMSTART
+
+# MuJoCo's warnings of a diverged simulation (after each, mj_step resets that MjData).
+_UNSTABLE = {
+    int(mujoco.mjtWarning.mjWARN_BADQPOS): "qpos",
+    int(mujoco.mjtWarning.mjWARN_BADQVEL): "qvel",
+    int(mujoco.mjtWarning.mjWARN_BADQACC): "qacc",
+}
+
+
+class PhysicsError(RuntimeError):
+    """MuJoCo reported an unstable simulation (NaN, Inf or huge accelerations)."""
+
+
+def check_backend(backend: str) -> None:
+    """Raise a one-line ``ValueError`` for a backend not in ``BACKENDS``."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown physics backend {backend!r}; valid backends: {', '.join(BACKENDS)}")
+
+
+def resolve_backend(backend: str) -> str:
+    """``'auto'`` → ``'mujoco'`` on a CPU platform, ``'mjx'`` on an accelerator; else as given."""
+    check_backend(backend)
+    if backend != "auto":
+        return backend
+    return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+
+
+@flax.struct.dataclass
+class HostData:
+    """One copy's C-engine data as the task sees it (leading batch axes when batched).
+
+    ``state``: ``uint32 [2 n]``, the bit pattern of the float64 physics state
+    (``mjSTATE_FULLPHYSICS | mjSTATE_WARMSTART``, ``n = mj_stateSize``); the other fields
+    are float32 copies of ``MjData``'s (``qpos [nq]``, ``qvel [nv]``, ``xpos, xipos
+    [nbody, 3]``, ``cvel [nbody, 6]``, ``qfrc_actuator [nv]``, ``cinert [nbody, 10]``,
+    ``cfrc_ext [nbody, 6]``); a field the task does not read has a zero-length first axis.
+    """
+
+    state: jax.Array
+    qpos: jax.Array
+    qvel: jax.Array
+    xpos: jax.Array
+    xipos: jax.Array
+    cvel: jax.Array
+    qfrc_actuator: jax.Array
+    cinert: jax.Array
+    cfrc_ext: jax.Array
+
+
+def _field_shape(model: mujoco.MjModel, name: str) -> tuple[int, ...]:
+    return {
+        "qpos": (model.nq,),
+        "qvel": (model.nv,),
+        "xpos": (model.nbody, 3),
+        "xipos": (model.nbody, 3),
+        "cvel": (model.nbody, 6),
+        "qfrc_actuator": (model.nv,),
+        "cinert": (model.nbody, 10),
+        "cfrc_ext": (model.nbody, 6),
+    }[name]
+
+
+class CEngine:
+    """MuJoCo's C engine behind pure JAX functions of one copy (batched by ``vmap``).
+
+    ``forward(qpos, qvel) -> HostData``, ``reset_if(done, qpos, qvel) -> HostData`` and
+    ``step(data, action) -> HostData`` are ``jax.pure_callback``s with
+    ``vmap_method="broadcast_all"``: under any number of ``vmap``s they make one host call
+    with every copy's rows, which this class splits over ``num_threads`` threads (default:
+    one per core), each with its own ``MjData``.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        task: str,
+        frame_skip: int,
+        fields: Sequence[str],
+        rne_post_constraint: bool,
+        num_threads: int | None = None,
+    ):
+        unknown = set(fields) - set(HOST_FIELDS)
+        if unknown:
+            raise ValueError(f"{task}: unknown MjData fields {sorted(unknown)}")
+        self.model = model
+        self.task = task
+        self.frame_skip = int(frame_skip)
+        self.fields = tuple(fields)
+        self.rne_post_constraint = bool(rne_post_constraint)
+        self.num_threads = int(num_threads or os.cpu_count() or 1)
+        self.state_size = int(mujoco.mj_stateSize(model, STATE_SPEC))
+        self._shapes = {
+            f: _field_shape(model, f) if f in self.fields else (0,) for f in HOST_FIELDS
+        }
+        self._datas = [mujoco.MjData(model) for _ in range(self.num_threads)]
+        self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
+        # Callbacks of different devices (several CPU devices) may run at once: one at a time.
+        self._lock = threading.Lock()
+
+    # --- shapes --------------------------------------------------------------------
+    def _result_shapes(self, batch: tuple[int, ...]) -> HostData:
+        out = {"state": jax.ShapeDtypeStruct(batch + (2 * self.state_size,), jnp.uint32)}
+        for f in HOST_FIELDS:
+            out[f] = jax.ShapeDtypeStruct(batch + self._shapes[f], jnp.float32)
+        return HostData(**out)
+
+    def _empty(self, n: int) -> dict[str, np.ndarray]:
+        out = {"state": np.zeros((n, self.state_size), np.float64)}
+        for f in HOST_FIELDS:
+            out[f] = np.zeros((n,) + self._shapes[f], np.float32)
+        return out
+
+    def _pack(self, out: dict[str, np.ndarray], batch: tuple[int, ...]) -> HostData:
+        state = np.ascontiguousarray(out.pop("state")).view(np.uint32)
+        return HostData(
+            state=state.reshape(batch + (2 * self.state_size,)),
+            **{f: out[f].reshape(batch + self._shapes[f]) for f in HOST_FIELDS},
+        )
+
+    # --- host work -----------------------------------------------------------------
+    def _read(self, d: mujoco.MjData, out: dict[str, np.ndarray], i: int) -> None:
+        mujoco.mj_getState(self.model, d, out["state"][i], STATE_SPEC)
+        for f in self.fields:
+            out[f][i] = getattr(d, f)
+
+    def _parallel(self, fn, n: int) -> None:
+        """``fn(d, lo, hi)`` over row ranges, one per thread (its own ``MjData``)."""
+        if self._pool is None or n < 2 * self.num_threads:
+            fn(self._datas[0], 0, n)
+            return
+        bounds = np.linspace(0, n, self.num_threads + 1).astype(int)
+        futures = [
+            self._pool.submit(fn, d, lo, hi)
+            for d, lo, hi in zip(self._datas, bounds[:-1], bounds[1:])
+        ]
+        for f in futures:
+            f.result()  # re-raises a thread's PhysicsError
+
+    def _host_forward(self, mask, qpos, qvel):
+        batch = qpos.shape[:-1]
+        mask = np.broadcast_to(np.asarray(mask, bool), batch).reshape(-1)
+        qpos = np.asarray(qpos, np.float64).reshape(-1, self.model.nq)
+        qvel = np.asarray(qvel, np.float64).reshape(-1, self.model.nv)
+        out = self._empty(qpos.shape[0])
+        rows = np.flatnonzero(mask)
+
+        def work(d, lo, hi):
+            for i in rows[lo:hi]:
+                mujoco.mj_resetData(self.model, d)
+                d.qpos[:] = qpos[i]
+                d.qvel[:] = qvel[i]
+                mujoco.mj_forward(self.model, d)
+                self._read(d, out, i)
+
+        with self._lock:
+            self._parallel(work, rows.size)
+        return self._pack(out, batch)
+
+    def _host_step(self, state, action):
+        batch = action.shape[:-1]
+        state = np.ascontiguousarray(state).reshape(-1, 2 * self.state_size).view(np.float64)
+        action = np.asarray(action, np.float64).reshape(-1, self.model.nu)
+        out = self._empty(action.shape[0])
+
+        def work(d, lo, hi):
+            for i in range(lo, hi):
+                mujoco.mj_setState(self.model, d, state[i], STATE_SPEC)
+                d.ctrl[:] = action[i]
+                before = [d.warning[w].number for w in _UNSTABLE]
+                mujoco.mj_step(self.model, d, nstep=self.frame_skip)
+                for (w, what), n in zip(_UNSTABLE.items(), before):
+                    if d.warning[w].number != n:
+                        raise PhysicsError(
+                            f"{self.task}: MuJoCo reports an unstable simulation in copy {i} "
+                            f"(NaN, Inf or huge value in {what} at DOF {d.warning[w].lastinfo}); "
+                            "the run stops here and keeps its last checkpoint. Lower the "
+                            "policy's actions or check the model."
+                        )
+                if self.rne_post_constraint:
+                    mujoco.mj_rnePostConstraint(self.model, d)
+                self._read(d, out, i)
+
+        with self._lock:
+            self._parallel(work, action.shape[0])
+        return self._pack(out, batch)
+
+    # --- JAX side ------------------------------------------------------------------
+    def forward(self, qpos: jax.Array, qvel: jax.Array) -> HostData:
+        """Gymnasium's reset at ``(qpos [nq], qvel [nv])``: ``mj_resetData``, set, ``mj_forward``."""
+        return self.reset_if(jnp.ones((), bool), qpos, qvel)
+
+    def reset_if(self, done: jax.Array, qpos: jax.Array, qvel: jax.Array) -> HostData:
+        """``forward`` where ``done`` (bool scalar per copy), zeros elsewhere (host skips them)."""
+        return jax.pure_callback(
+            self._host_forward,
+            self._result_shapes(qpos.shape[:-1]),
+            jnp.asarray(done, bool),
+            jnp.asarray(qpos, jnp.float32),
+            jnp.asarray(qvel, jnp.float32),
+            vmap_method="broadcast_all",
+        )
+
+    def step(self, data: HostData, action: jax.Array) -> HostData:
+        """``ctrl = action``; ``mj_step(nstep=frame_skip)``; the post-constraint RNE if used."""
+        action = jnp.asarray(action, jnp.float32)
+        return jax.pure_callback(
+            self._host_step,
+            self._result_shapes(action.shape[:-1]),
+            data.state,
+            action,
+            vmap_method="broadcast_all",
+        )
+
+    # --- helpers for tests and tools -------------------------------------------------
+    def data_from(self, d: mujoco.MjData) -> HostData:
+        """The ``HostData`` of an existing ``MjData`` (e.g. gymnasium's), unbatched."""
+        out = self._empty(1)
+        self._read(d, out, 0)
+        return jax.tree.map(jnp.asarray, self._pack(out, ()))
+
+    @staticmethod
+    def state_vector(data: HostData) -> np.ndarray:
+        """The float64 physics state ``[..., n]`` held in ``data.state``."""
+        bits = np.ascontiguousarray(np.asarray(data.state))
+        return bits.view(np.float64)

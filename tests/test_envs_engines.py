@@ -1,0 +1,169 @@
+"""The C-engine backend (gmmil_jax.envs.engines) against gymnasium 1.4's v4 envs.
+
+Both sides step the same compiled ``MjModel`` with MuJoCo's C engine in float64, so they
+must agree to float64 round-off, not to float32 tolerances as MJX does
+(``test_envs_mujoco.py``). Each comparison starts from gymnasium's own data after a reset
+and a few random steps (floor contacts, a non-zero solver warm start), copied into our
+``HostData`` with ``CEngine.data_from``; then both sides take the same float32 random
+actions for 200 steps without resets (gymnasium keeps stepping past a termination, and so
+does the raw task). Compared every step: the float64 physics state (qpos, qvel, warm
+start), the observation (ours is float32: to float32 rounding), the reward (ours computed
+in float32 from float32 fields) and the termination flag (exactly). Humanoid: gymnasium's
+model is switched to Newton, as our task's is (``gmmil_jax.envs.mujoco``).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from gmmil_jax import envs
+from gmmil_jax.envs.engines import STATE_SPEC, CEngine, HostData
+from gmmil_jax.envs.mujoco import MUJOCO_TASKS
+
+GYM_IDS = {
+    "reacher": "Reacher-v4",
+    "halfcheetah": "HalfCheetah-v4",
+    "hopper": "Hopper-v4",
+    "walker2d": "Walker2d-v4",
+    "ant": "Ant-v4",
+    "humanoid": "Humanoid-v4",
+}
+TASKS = list(GYM_IDS)
+STEPS = 200
+# |Δx| / dt in float32: positions of O(1-10) m rounded to ~1e-6 m, divided by dt >= 0.008 s
+REWARD_ATOL = {"reacher": 1e-5, "halfcheetah": 1e-3, "hopper": 1e-3, "walker2d": 1e-3,
+               "ant": 1e-3, "humanoid": 2e-3}
+
+
+def _gym_env(name):
+    kwargs = {"use_contact_forces": True} if name == "ant" else {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gym.make(GYM_IDS[name], **kwargs).unwrapped
+    if name == "humanoid":
+        env.model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    return env
+
+
+def _gym_state(genv) -> np.ndarray:
+    out = np.zeros(mujoco.mj_stateSize(genv.model, STATE_SPEC))
+    mujoco.mj_getState(genv.model, genv.data, out, STATE_SPEC)
+    return out
+
+
+@pytest.fixture(scope="module")
+def stepper():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            task = MUJOCO_TASKS[name](backend="mujoco")
+            cache[name] = (task, jax.jit(task.step))
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_rollout_matches_gymnasium_to_float64_roundoff(name, stepper):
+    task, step = stepper(name)
+    assert task.spec.backend == "mujoco" and isinstance(task.engine, CEngine)
+    genv = _gym_env(name)
+    rng = np.random.default_rng(7)
+    low, high = task.spec.action_low, task.spec.action_high
+    genv.reset(seed=11)
+    for _ in range(5):  # into contact, with a warm start
+        genv.step(rng.uniform(low, high, task.action_size).astype(np.float32))
+    data = task.engine.data_from(genv.data)
+    state = task._state_at(data)
+    np.testing.assert_allclose(np.asarray(state.obs), genv._get_obs(), rtol=2e-7, atol=1e-6)
+    terms_ours, terms_gym, worst = [], [], 0.0
+    for t in range(STEPS):
+        action = rng.uniform(low, high, task.action_size).astype(np.float32)
+        state = step(state, jnp.asarray(action))
+        obs, reward, terminated, _, _ = genv.step(action)
+        ref = _gym_state(genv)
+        ours = CEngine.state_vector(state.pipeline_state)
+        err = np.max(np.abs(ours - ref) / (1.0 + np.abs(ref)))
+        worst = max(worst, err)
+        assert err <= 1e-12, f"{name} step {t}: state differs by {err:.2e}"
+        np.testing.assert_allclose(
+            np.asarray(state.obs), obs, rtol=1e-6, atol=1e-5, err_msg=f"{name} step {t}"
+        )
+        assert abs(float(state.reward) - reward) <= REWARD_ATOL[name], (t, state.reward, reward)
+        terms_ours.append(bool(state.done))
+        terms_gym.append(bool(terminated))
+    assert terms_ours == terms_gym  # the same termination step (and every step after)
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_reset_is_gymnasiums_reset(name, stepper):
+    """``from_qpos_qvel`` is gymnasium's ``mj_resetData`` + ``set_state`` (zero warm start)."""
+    task, _ = stepper(name)
+    genv = _gym_env(name)
+    qpos, qvel = (np.asarray(x) for x in task.sample_qpos_qvel(jax.random.key(5)))
+    state = jax.jit(task.from_qpos_qvel)(qpos, qvel)
+    mujoco.mj_resetData(genv.model, genv.data)
+    genv.set_state(qpos.astype(np.float64), qvel.astype(np.float64))
+    np.testing.assert_array_equal(CEngine.state_vector(state.pipeline_state), _gym_state(genv))
+    np.testing.assert_allclose(np.asarray(state.obs), genv._get_obs(), rtol=2e-7, atol=1e-6)
+
+
+def test_batched_under_vmap_over_runs_equals_one_copy_at_a_time(stepper):
+    """The trainer's shape: vmap(seeds) ∘ BatchedEnv(vmap(copies)): one host call, the same
+    numbers as stepping each copy alone; only finished copies are reset."""
+    env = envs.make("hopper", num_envs=3, backend="mujoco", max_episode_steps=4)
+    task, step_one = stepper("hopper")
+    keys = jax.random.split(jax.random.key(0), 2)
+    states = jax.vmap(env.reset)(keys)
+    actions = jax.random.uniform(jax.random.key(1), (6, 2, 3, 3), jnp.float32, -1, 1)
+    step = jax.jit(jax.vmap(env.step))
+    for t in range(6):
+        before = states
+        states = step(states, actions[t])
+        for s in range(2):
+            for i in range(3):
+                one = jax.tree.map(lambda x: x[s, i], before)
+                ref = step_one(one, actions[t, s, i])
+                if float(states.done[s, i]) == 0:
+                    np.testing.assert_array_equal(
+                        np.asarray(states.pipeline_state.state[s, i]),
+                        np.asarray(ref.pipeline_state.state),
+                    )
+                np.testing.assert_array_equal(
+                    np.asarray(states.info["final_obs"][s, i]), np.asarray(ref.obs)
+                )
+    # the 4-step limit truncated every copy at t = 3; their new states are fresh resets
+    assert np.all(np.asarray(states.info["steps"]) == 2)
+    qpos = np.asarray(states.pipeline_state.qpos)
+    assert np.all(np.isfinite(qpos)) and len(np.unique(qpos[..., 1])) == 6
+
+
+def test_backend_choice_and_bad_input():
+    assert envs.resolve_backend("auto") == ("mujoco" if jax.default_backend() == "cpu" else "mjx")
+    assert envs.make("hopper", backend="mjx").spec.backend == "mjx"
+    assert envs.make("cartpole").spec.backend == "jax"
+    with pytest.raises(ValueError, match="unknown physics backend 'cuda'; valid backends: auto, mjx, mujoco"):
+        envs.make("hopper", backend="cuda")
+    with pytest.raises(ValueError, match="'cartpole' takes only 'auto'"):
+        envs.make("cartpole", backend="mujoco")
+    with pytest.raises(ValueError, match="brax's environments run on MJX only"):
+        envs.make_raw("brax:hopper", backend="mujoco")
+
+
+def test_unstable_simulation_is_one_clear_error(stepper):
+    task, step = stepper("hopper")
+    state = task._state_at(task.engine.forward(*task.sample_qpos_qvel(jax.random.key(0))))
+    bits = np.asarray(state.pipeline_state.state).copy()
+    vec = bits.view(np.float64)
+    vec[1 + task.nq + 2] = 1e30  # qvel[2]: huge velocity -> MuJoCo's BADQACC warning
+    bad = state.replace(pipeline_state=state.pipeline_state.replace(state=jnp.asarray(bits)))
+    with pytest.raises(Exception, match="hopper: MuJoCo reports an unstable simulation in copy 0"):
+        jax.block_until_ready(step(bad, jnp.zeros(3, jnp.float32)))
