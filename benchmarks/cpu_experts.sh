@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Train the MuJoCo experts on this CPU with MuJoCo's C engine (backend auto -> mujoco),
+# one task after another, each until its deadline; then evaluate, record 25 stochastic
+# demonstrations (GAIL's pipeline sampled its demonstrations stochastically:
+# deterministic_expert: false in its im_pipeline.yaml) and write the expert into
+# gmmil_jax/experts/<task>/. Resumable: a task whose expert is already there (with its
+# train_state/) continues from it (--continue-from); the earlier wall time is added.
+# Usage: bash benchmarks/cpu_experts.sh "hopper:28 halfcheetah:22 reacher:6"   (task:minutes)
+# Env: EXPERT_SEEDS (default 1), RUN_DIR (default runs), OUT_ROOT (default gmmil_jax/experts)
+set -uo pipefail
+cd "$(dirname "$0")/.."
+export JAX_PLATFORMS=cpu
+OUT_ROOT=${OUT_ROOT:-gmmil_jax/experts}
+for item in $1; do
+  task=${item%%:*}; minutes=${item##*:}
+  echo "$(date +%T) == $task: $minutes min"
+  more=(--out "$OUT_ROOT/$task.new")
+  if [ -d "$OUT_ROOT/$task/train_state" ]; then more+=(--continue-from "$OUT_ROOT/$task"); fi
+  rm -rf "$OUT_ROOT/$task.new"
+  if python -m gmmil_jax.experts train --env "$task" --num-seeds "${EXPERT_SEEDS:-1}" \
+      --deadline-minutes "$minutes" --run-dir "${RUN_DIR:-runs}" "${more[@]}"; then
+    # keep the continued expert only if it is at least as good as the one it continued
+    python - "$OUT_ROOT/$task" "$OUT_ROOT/$task.new" <<'PY'
+import json, shutil, sys
+from pathlib import Path
+old, new = Path(sys.argv[1]), Path(sys.argv[2])
+ret = lambda p: json.loads((p / "expert.json").read_text())["eval_return"]["mean"]
+if not (old / "expert.json").exists() or ret(new) >= ret(old):
+    shutil.rmtree(old, ignore_errors=True); new.rename(old); print(f"kept new expert: {ret(old):.1f}")
+else:
+    print(f"new {ret(new):.1f} < old {ret(old):.1f}: old kept"); shutil.rmtree(new)
+PY
+    python -m gmmil_jax.experts demos --env "$task" --num-trajs 25 --force || true
+  fi
+  echo "$(date +%T) == $task done"
+done
