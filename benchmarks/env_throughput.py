@@ -14,6 +14,16 @@ in threads, then run one at a time):
 ``ours / raw`` is the fraction of the simulator's ceiling the task wrapper keeps. One
 JSON file per device under ``--out`` with device, versions, commit, compile times.
 
+``--backend mjx mujoco`` times each (task, batch) on both physics backends
+(``gmmil_jax.envs.engines``): on ``mujoco`` (MuJoCo's C engine called from the compiled
+scan, one host call per batched step) ``ours`` is the same wrapped ``env.step`` scan and
+the ceiling is bare ``mujoco.rollout.rollout`` on the same batch, the same start states
+and thread count, all ``T × frame_skip`` physics steps in one call with the actions held
+over each frame skip (``rollout_c``: nothing but the C engine's own threaded loop);
+``mujoco_over_rollout`` is ours' fraction of it, ``mujoco_over_mjx`` the speed of the C
+backend against MJX's ``ours`` at the same batch on the same machine. ``--mjx-length``
+shortens MJX's scans (a MuJoCo task on MJX steps at tens to hundreds of steps/s on a CPU).
+
 ``--physics faithful fast`` times each (task, batch) under both physics profiles
 (``gmmil_jax.envs.make(..., physics=...)``; default: faithful alone). A row's top-level
 figures are those of the first profile named (``physics`` says which; what
@@ -27,14 +37,17 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import json
+import os
 import time
 
 import jax
+import mujoco
+import numpy as np
 from common import best_time, compile_timed, result_path
-from mujoco import mjx
+from mujoco import mjx, rollout
 
 from gmmil_jax import envs
-from gmmil_jax.trainer import environment_info
+from gmmil_jax.runs import environment_info
 
 MUJOCO_TASKS = ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
 
@@ -46,10 +59,13 @@ def _random_actions(key: jax.Array, spec: envs.TaskSpec, batch: int) -> jax.Arra
     )
 
 
-def build_task(task: str, num_envs: int, length: int, physics: str = "faithful") -> dict:
-    """The two jitted scans of one (task, batch, physics profile) and their arguments."""
-    env = envs.make(task, num_envs=num_envs, physics=physics)
-    raw_task = envs.make_raw(task, physics=physics)
+def build_task(
+    task: str, num_envs: int, length: int, physics: str = "faithful", backend: str = "mjx"
+) -> dict:
+    """The two jitted scans of one (task, batch, physics profile) and their arguments
+    (``backend="mujoco"``: ours and the bare ``mujoco.rollout`` ceiling)."""
+    env = envs.make(task, num_envs=num_envs, physics=physics, backend=backend)
+    raw_task = envs.make_raw(task, physics=physics, backend=backend)
     spec = env.spec
 
     @jax.jit
@@ -60,8 +76,25 @@ def build_task(task: str, num_envs: int, length: int, physics: str = "faithful")
 
         return jax.lax.scan(step, state, jax.random.split(key, length))
 
-    model = raw_task.mjx_model
     frame_skip = raw_task.frame_skip
+    state = env.reset(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    opt = raw_task.mj_model.opt
+    common = dict(
+        task=task,
+        num_envs=num_envs,
+        length=length,
+        frame_skip=frame_skip,
+        physics=physics,
+        backend=backend,
+        solver=str(opt.solver),
+        iterations=int(opt.iterations),
+        ls_iterations=int(opt.ls_iterations),
+        ours=(ours, (state, key)),
+    )
+    if backend == "mujoco":
+        return dict(common, raw=_bare_rollout(raw_task, state, key, num_envs, length))
+    model = raw_task.mjx_model
 
     @jax.jit
     def raw(data, key):
@@ -75,22 +108,30 @@ def build_task(task: str, num_envs: int, length: int, physics: str = "faithful")
 
         return jax.lax.scan(step, data, jax.random.split(key, length))
 
-    state = env.reset(jax.random.PRNGKey(0))
-    key = jax.random.PRNGKey(1)
-    opt = raw_task.mj_model.opt
     return dict(
-        task=task,
-        num_envs=num_envs,
-        length=length,
-        frame_skip=frame_skip,
-        physics=physics,
-        solver=str(opt.solver),
-        iterations=int(opt.iterations),
-        ls_iterations=int(opt.ls_iterations),
+        common,
         candidate_contacts=int(state.pipeline_state._impl.ncon),
-        ours=(ours, (state, key)),
         raw=(raw, (state.pipeline_state, key)),
     )
+
+
+def _bare_rollout(raw_task, state, key, num_envs: int, length: int):
+    """``(fn, args)``: ``mujoco.rollout`` of every copy for ``length × frame_skip`` physics
+    steps in one call, from the batch's start states, on one ``MjData`` per core (as the
+    C backend uses), actions uniform and held over each frame skip."""
+    model, fs = raw_task.mj_model, raw_task.frame_skip
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    start = np.asarray(envs.engines.CEngine.state_vector(state.pipeline_state))
+    start = start[:, : mujoco.mj_stateSize(model, full)].copy()  # FULLPHYSICS comes first
+    actions = np.asarray(_random_actions(key, raw_task.spec, num_envs * length), np.float64)
+    control = np.repeat(actions.reshape(num_envs, length, 1, -1), fs, axis=2)
+    control = control.reshape(num_envs, length * fs, -1)
+    datas = [mujoco.MjData(model) for _ in range(os.cpu_count() or 1)]
+
+    def fn(start, control):
+        return rollout.rollout(model, datas, start, control, persistent_pool=True)
+
+    return fn, (start, control)
 
 
 def compile_all(jobs: list[dict], threads: int) -> None:
@@ -100,6 +141,9 @@ def compile_all(jobs: list[dict], threads: int) -> None:
     def one(item):
         job, kind = item
         fn, args = job[kind]
+        if job["backend"] == "mujoco" and kind == "raw":  # plain host code: nothing to compile
+            job["raw_compiled"], job["raw_compile_s"] = fn, 0.0
+            return
         job[kind + "_compiled"], job[kind + "_compile_s"] = compile_timed(fn, *args)
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
@@ -110,26 +154,32 @@ def time_job(job: dict, repeats: int) -> dict:
     steps = job["num_envs"] * job["length"]
     t_ours = best_time(job["ours_compiled"], *job["ours"][1], repeats=repeats)
     t_raw = best_time(job["raw_compiled"], *job["raw"][1], repeats=repeats)
-    return dict(
+    raw_name = "rollout_c" if job["backend"] == "mujoco" else "raw_mjx"
+    row = dict(
         task=job["task"],
         num_envs=job["num_envs"],
         steps_timed=steps,
         frame_skip=job["frame_skip"],
         physics=job["physics"],
+        backend=job["backend"],
         solver=job["solver"],
         iterations=job["iterations"],
         ls_iterations=job["ls_iterations"],
-        candidate_contacts=job["candidate_contacts"],
         ours=dict(compile_s=job["ours_compile_s"], seconds=t_ours, steps_per_s=steps / t_ours),
-        raw_mjx=dict(compile_s=job["raw_compile_s"], seconds=t_raw, steps_per_s=steps / t_raw),
         ours_over_raw=t_raw / t_ours,
     )
+    row[raw_name] = dict(compile_s=job["raw_compile_s"], seconds=t_raw, steps_per_s=steps / t_raw)
+    if "candidate_contacts" in job:
+        row["candidate_contacts"] = job["candidate_contacts"]
+    return row
 
 
 def merge_profiles(rows: list[dict]) -> dict:
     """One row of a (task, batch) from its rows per profile (the first one on top)."""
     first = dict(rows[0])
     for other in rows[1:]:
+        if other["backend"] != first["backend"]:
+            continue
         name = other["physics"]
         first.setdefault("by_physics", {})[name] = other
         first[f"{name}_over_{first['physics']}"] = dict(
@@ -157,17 +207,39 @@ def main() -> None:
         choices=envs.PHYSICS_PROFILES,
         help="physics profiles timed side by side (the first one's figures head each row)",
     )
+    p.add_argument(
+        "--backend",
+        nargs="+",
+        default=["mjx"],
+        choices=("mjx", "mujoco"),
+        help="physics backends timed side by side: mjx (against raw mjx.step) and mujoco "
+        "(the C engine, against bare mujoco.rollout); the first one's figures head each row",
+    )
+    p.add_argument(
+        "--mjx-length", type=int, default=None, help="steps per timed MJX scan (default --length)"
+    )
     p.add_argument("--out", default="benchmarks/results", help="output folder")
     args = p.parse_args()
+    if args.backend != ["mjx"] and args.out == "benchmarks/results":
+        stem = "env-throughput-backends"
+    else:
+        stem = "env-throughput"
     info = environment_info()
-    path = result_path(args.out, "env-throughput", info)
+    path = result_path(args.out, stem, info)
     results = []
     for task in args.env:
         # One task at a time: its batch sizes and profiles compile side by side, then run
         # one by one.
         jobs = [
-            build_task(task, b, args.length, physics)
+            build_task(
+                task,
+                b,
+                args.length if backend == "mujoco" else (args.mjx_length or args.length),
+                physics,
+                backend,
+            )
             for b in args.num_envs
+            for backend in args.backend
             for physics in args.physics
         ]
         t = time.perf_counter()
@@ -180,15 +252,29 @@ def main() -> None:
             for job in (j for j in jobs if j["num_envs"] == b):
                 r = time_job(job, args.repeats)
                 timed.append(r)
+                raw_name = "rollout_c" if r["backend"] == "mujoco" else "raw_mjx"
+                label = "bare mujoco.rollout" if r["backend"] == "mujoco" else "raw mjx.step"
                 print(
-                    f"{task:<12} B={r['num_envs']:<6} {r['physics']:<9} "
+                    f"{task:<12} B={r['num_envs']:<6} {r['backend']:<6} {r['physics']:<9} "
                     f"ours {r['ours']['steps_per_s']:>12,.0f} steps/s   "
-                    f"raw mjx.step {r['raw_mjx']['steps_per_s']:>12,.0f} steps/s   "
+                    f"{label} {r[raw_name]['steps_per_s']:>12,.0f} steps/s   "
                     f"ours/raw {r['ours_over_raw']:.2f}   "
-                    f"(compile {r['ours']['compile_s']:.1f} s / {r['raw_mjx']['compile_s']:.1f} s)",
+                    f"(compile {r['ours']['compile_s']:.1f} s / {r[raw_name]['compile_s']:.1f} s)",
                     flush=True,
                 )
             row = merge_profiles(timed)
+            by_backend = {r["backend"]: r for r in timed if r["physics"] == args.physics[0]}
+            if len(by_backend) > 1:
+                row["by_backend"] = by_backend
+                if {"mjx", "mujoco"} <= set(by_backend):
+                    c, m = by_backend["mujoco"], by_backend["mjx"]
+                    row["mujoco_over_rollout"] = c["ours_over_raw"]
+                    row["mujoco_over_mjx"] = c["ours"]["steps_per_s"] / m["ours"]["steps_per_s"]
+                    print(
+                        f"{task:<12} B={b:<6} C backend: {row['mujoco_over_rollout']:.2f} of bare "
+                        f"mujoco.rollout, {row['mujoco_over_mjx']:.1f}x MJX",
+                        flush=True,
+                    )
             for name in args.physics[1:]:
                 ratio = row[f"{name}_over_{args.physics[0]}"]
                 print(

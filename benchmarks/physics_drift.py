@@ -44,7 +44,7 @@ import numpy as np
 from common import result_path
 
 from gmmil_jax import envs
-from gmmil_jax.trainer import environment_info
+from gmmil_jax.runs import environment_info
 
 MUJOCO_TASKS = ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
 HORIZONS = (1, 20, 100)

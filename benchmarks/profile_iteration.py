@@ -25,7 +25,8 @@ from common import best_time, compile_timed, expert_of_size, result_path
 from gmmil_jax import data, envs, experts
 from gmmil_jax.config import preset
 from gmmil_jax.rollout import rollout
-from gmmil_jax.trainer import Trainer, _flatten_tb, environment_info, seed_keys
+from gmmil_jax.runs import environment_info
+from gmmil_jax.trainer import Trainer, _flatten_tb, seed_keys
 from gmmil_jax.trpo import fit_value, gae, trpo_step, value_predict
 
 

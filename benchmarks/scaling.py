@@ -44,7 +44,8 @@ import numpy as np
 from common import best_time, compile_timed, expert_of_size, result_path
 
 from gmmil_jax.config import preset
-from gmmil_jax.trainer import Trainer, environment_info, seed_keys
+from gmmil_jax.runs import environment_info
+from gmmil_jax.trainer import Trainer, seed_keys
 
 SWEEPS = {"n": "policy pairs N per iteration", "m": "expert pairs M", "runs": "vmapped runs R"}
 

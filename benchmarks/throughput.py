@@ -23,7 +23,8 @@ from gmmil_jax import envs
 from gmmil_jax.config import preset
 from gmmil_jax.networks import ObsStats, make_policy
 from gmmil_jax.rollout import rollout
-from gmmil_jax.trainer import Trainer, environment_info, seed_keys
+from gmmil_jax.runs import environment_info
+from gmmil_jax.trainer import Trainer, seed_keys
 
 
 def bench_rollout(task: str, num_envs: int, length: int, repeats: int) -> dict:

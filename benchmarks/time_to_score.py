@@ -18,12 +18,13 @@ import json
 import time
 
 import jax
-import numpy as np
 from common import result_path
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
-from gmmil_jax.trainer import Trainer, environment_info, seed_keys
+from gmmil_jax.loop import Deadline, run_chunks
+from gmmil_jax.runs import environment_info
+from gmmil_jax.trainer import Trainer, seed_keys
 
 
 def time_to_target(config, target_return: float, max_iterations: int) -> dict:
@@ -33,34 +34,39 @@ def time_to_target(config, target_return: float, max_iterations: int) -> dict:
     keys = seed_keys(config)
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
-    compiled = trainer.chunk.lower(state).compile()
-    jax.block_until_ready(trainer.evaluate(state, keys))  # compile the evaluation too
-    compile_s = time.perf_counter() - t0
-    train_s = eval_s = 0.0
-    curve = []
-    reached = None
-    for c in range(max_iterations // trainer.chunk_size):
-        t = time.perf_counter()
-        state, _ = compiled(state)
-        jax.block_until_ready(state.iteration)
-        train_s += time.perf_counter() - t
-        t = time.perf_counter()
-        eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1000 + c))(keys)
-        ret = float(np.asarray(trainer.evaluate(state, eval_keys)).mean())
-        eval_s += time.perf_counter() - t
-        it = (c + 1) * trainer.chunk_size
-        curve.append(dict(iteration=it, train_s=train_s, eval_return=ret))
+    init_s = time.perf_counter() - t0
+    curve, reached = [], None
+
+    def target(p):
+        """The curve point of every chunk; True (stop) once the target is reached."""
+        nonlocal reached
+        ret = float(p.eval_returns.mean())
+        curve.append(dict(iteration=p.iteration, train_s=p.train_s, eval_return=ret))
         if ret >= target_return:
-            reached = dict(iteration=it, env_steps=it * config.batch_size, train_s=train_s)
-            break
+            reached = dict(
+                iteration=p.iteration, env_steps=p.iteration * config.batch_size, train_s=p.train_s
+            )
+            return True
+        return False
+
+    loop = run_chunks(
+        trainer,
+        state,
+        eval_keys=lambda c, it: jax.vmap(lambda k: jax.random.fold_in(k, 1000 + c))(keys),
+        deadlines=[Deadline.chunks(max_iterations // trainer.chunk_size)],
+        hooks=[target],
+        check_finite=False,
+        compile_evaluation=True,  # compile the evaluation too
+    )
+    compile_s = init_s + loop.compile_s
     return dict(
         algo=config.algo,
         compile_s=compile_s,
-        eval_s=eval_s,
+        eval_s=loop.eval_s,
         reached=reached,
         final_return=curve[-1]["eval_return"] if curve else None,
         curve=curve,
-        total_wall_s=compile_s + train_s + eval_s,
+        total_wall_s=compile_s + loop.train_s + loop.eval_s,
     )
 
 

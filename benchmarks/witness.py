@@ -21,7 +21,7 @@ import numpy as np
 from common import best_time, result_path
 
 from gmmil_jax import kernels
-from gmmil_jax.trainer import environment_info
+from gmmil_jax.runs import environment_info
 
 
 def matmul_ceiling(size: int, precision: str, repeats: int) -> float:

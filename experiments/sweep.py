@@ -25,7 +25,9 @@ import numpy as np
 from gmmil_jax import checkpoints, data, experts
 from gmmil_jax.bc import make_bc
 from gmmil_jax.config import preset, to_dict
-from gmmil_jax.trainer import Trainer, environment_info
+from gmmil_jax.loop import Deadline, Progress, run_chunks
+from gmmil_jax.runs import CODE_PATHS, environment_info
+from gmmil_jax.trainer import Trainer
 
 TRPO_ALGOS = ("gmmil", "gmmil-is", "gail", "fem", "gtal")
 # The protocol's dataset sizes (hyperparameters.md); other tasks default to the classic ones.
@@ -103,14 +105,16 @@ def sweep_trpo(
     """Train all ``runs`` of one algorithm as one vmapped program; chunk by chunk, with
     evaluation after each. ``norm`` maps returns to normalised scores (for ``plateau``).
     Returns the curves and final returns, ``complete`` False when stopped by
-    ``max_minutes`` (state and curves then wait in ``checkpoint_dir``)."""
+    ``max_minutes`` (state and curves then wait in ``checkpoint_dir``). No NaN check: a
+    run that diverges must not end the others (its NaN returns show in the results)."""
     trainer = Trainer(config)
     keys = run_keys(runs)
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
-    compiled = trainer.chunk.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    curves: dict[str, list] = dict(train_return=[], mmd2=[], eval_return=[], eval_iteration=[])
+    init_s = time.perf_counter() - t0
+    curves: dict[str, list] = dict(
+        train_return=[], mmd2=[], eval_return=[], eval_return_deterministic=[], eval_iteration=[]
+    )
     run_s_before, start = 0.0, 0
     side = Path(checkpoint_dir) / "curves.json" if checkpoint_dir else None
     if checkpoint_dir and checkpoints.latest_step(Path(checkpoint_dir) / "state") is not None:
@@ -121,32 +125,33 @@ def sweep_trpo(
             k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
             for k, v in saved["curves"].items()
         }
+        # curves saved before the mode was evaluated: NaN for those chunks
+        curves.setdefault("eval_return_deterministic", [])
+        missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
+        nan = np.full(len(runs), np.nan)
+        curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
         run_s_before = saved["run_s"]
         log(f"  {config.algo:<9} resumed at iteration {start} from {checkpoint_dir}")
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)
-    t1 = time.perf_counter()
-    chunks = config.iterations // trainer.chunk_size
-    complete, stopped_at, ret = True, None, None
-    for c in range(start // trainer.chunk_size, chunks):
-        state, metrics = compiled(state)
-        metrics = jax.tree.map(np.asarray, metrics)
-        curves["train_return"].append(metrics["train_return"])
-        if "mmd2" in metrics:
-            curves["mmd2"].append(metrics["mmd2"])
-        ret = np.asarray(
-            trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, c))(eval_keys))
-        )
-        curves["eval_return"].append(ret.mean(axis=1))
-        curves["eval_iteration"].append((c + 1) * trainer.chunk_size)
-        elapsed = run_s_before + time.perf_counter() - t1
+    stopped_at = None
+
+    def bookkeeping(p: Progress) -> bool:
+        """Curves, the log line, the checkpoint and curves.json; True once plateaued."""
+        nonlocal stopped_at
+        curves["train_return"].append(p.metrics["train_return"])
+        if "mmd2" in p.metrics:
+            curves["mmd2"].append(p.metrics["mmd2"])
+        curves["eval_return"].append(p.eval_returns.mean(axis=1))
+        curves["eval_return_deterministic"].append(p.eval_returns_deterministic.mean(axis=1))
+        curves["eval_iteration"].append(p.iteration)
+        elapsed = run_s_before + p.wall_s
         log(
-            f"  {config.algo:<9} iter {(c + 1) * trainer.chunk_size:>4}/{config.iterations}  "
-            f"eval {ret.mean():8.1f}  ({elapsed:6.1f} s)"
+            f"  {config.algo:<9} iter {p.iteration:>4}/{config.iterations}  "
+            f"eval {p.eval_returns_deterministic.mean():8.1f} mode, "
+            f"{p.eval_returns.mean():8.1f} sampled  ({elapsed:6.1f} s)"
         )
         if checkpoint_dir:
-            checkpoints.save(
-                Path(checkpoint_dir) / "state", (c + 1) * trainer.chunk_size, state, keep=1
-            )
+            checkpoints.save(Path(checkpoint_dir) / "state", p.iteration, p.state, keep=1)
             side.write_text(
                 json.dumps(
                     dict(
@@ -159,34 +164,44 @@ def sweep_trpo(
                 )
             )
         if plateau and plateaued(norm(np.stack(curves["eval_return"], axis=1)), *plateau):
-            stopped_at = (c + 1) * trainer.chunk_size
+            stopped_at = p.iteration
             log(f"  {config.algo:<9} plateaued: stopped at iteration {stopped_at}")
-            break
-        if (
-            max_minutes is not None
-            and time.perf_counter() - t1 > 60 * max_minutes
-            and c + 1 < chunks
-        ):
-            complete = False
-            log(
-                f"  {config.algo:<9} stopped at iteration {(c + 1) * trainer.chunk_size} (--max-minutes); rerun to continue"
-            )
-            break
+            return True
+        return False
+
+    budget = []
+    if max_minutes is not None:  # wall time of this call's chunks, evaluations included
+        message = f"  {config.algo:<9} stopped at iteration {{iteration}} (--max-minutes); rerun to continue"
+        budget.append(Deadline(60 * max_minutes, "loop", message=message))
+    loop = run_chunks(
+        trainer,
+        state,
+        eval_keys=lambda c, it: jax.vmap(lambda k: jax.random.fold_in(k, c))(eval_keys),
+        first_chunk=start // trainer.chunk_size,
+        deadlines=budget,
+        hooks=[bookkeeping],
+        log=log,
+        check_finite=False,
+    )
     if not curves["eval_return"]:
         raise SystemExit("nothing to evaluate: --iterations is below one chunk")
+    ret, ret_det = loop.eval_returns, loop.eval_returns_deterministic
     if ret is None:  # resumed after the last chunk: the same evaluation as that chunk's
         last = len(curves["eval_return"]) - 1
-        ret = trainer.evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, last))(eval_keys))
-    run_s = run_s_before + time.perf_counter() - t1
+        ret, ret_det = trainer.evaluate_modes(
+            loop.state, jax.vmap(lambda k: jax.random.fold_in(k, last))(eval_keys)
+        )
     return dict(
         final_returns=np.asarray(ret),
+        final_returns_deterministic=np.asarray(ret_det),
         train_return=np.concatenate(curves["train_return"], axis=1),
         mmd2=np.concatenate(curves["mmd2"], axis=1) if curves["mmd2"] else None,
         eval_curve=np.stack(curves["eval_return"], axis=1),
+        eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
         eval_iteration=curves["eval_iteration"],
-        compile_s=compile_s,
-        run_s=run_s,
-        complete=complete,
+        compile_s=init_s + loop.compile_s,
+        run_s=run_s_before + loop.wall_s,
+        complete=loop.stopped != "deadline",
         stopped_at=stopped_at,
     )
 
@@ -201,16 +216,25 @@ def sweep_bc(config, expert, runs, log):
     t1 = time.perf_counter()
     result = compiled(keys, expert)
     jax.block_until_ready(result)
-    returns = np.asarray(
-        jax.jit(jax.vmap(evaluate_one))(result, jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys))
+    returns, returns_det = (
+        np.asarray(r)
+        for r in jax.jit(jax.vmap(evaluate_one))(
+            result, jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)
+        )
     )
     run_s = time.perf_counter() - t1
-    log(f"  bc        {config.bc.steps} steps  eval {returns.mean():8.1f}  ({run_s:6.1f} s)")
+    log(
+        f"  bc        {config.bc.steps} steps  eval {returns_det.mean():8.1f} mode, "
+        f"{returns.mean():8.1f} sampled  ({run_s:6.1f} s)"
+    )
     return dict(
         final_returns=returns,
+        final_returns_deterministic=returns_det,
         compile_s=compile_s,
         run_s=run_s,
         val_losses=np.asarray(result.val_losses),
+        val_accuracies=np.asarray(result.val_accuracies),
+        best_step=np.asarray(result.best_step),
     )
 
 
@@ -249,6 +273,12 @@ def main() -> None:
         metavar="FIELD=VALUE",
         help="extra config overrides for every algorithm, e.g. num_envs=200",
     )
+    p.add_argument(
+        "--allow-dirty",
+        action="store_true",
+        help="write results from a working tree whose code (gmmil_jax/, experiments/, "
+        "pyproject.toml) differs from its commit; they record commit_state 'dirty'",
+    )
     args = p.parse_args()
     settings = {name: algo_settings(name) for name in args.algos}  # unknown names fail first
     sizes = args.sizes or PROTOCOL_SIZES.get(args.task, CLASSIC_SIZES)
@@ -261,6 +291,12 @@ def main() -> None:
             extra[field] = value  # a plain string, e.g. obs_norm=fixed
 
     info = environment_info()
+    if info["commit_state"] == "dirty" and not args.allow_dirty:
+        raise SystemExit(
+            f"error: the code differs from commit {info['commit']} (uncommitted changes under "
+            f"{', '.join(CODE_PATHS)}), so a result would not say which code made it; commit "
+            "first, or pass --allow-dirty (the result then records commit_state 'dirty')"
+        )
     rec = experts.load_expert(args.task).info
     expert_ret, random_ret = rec["eval_return"]["mean"], rec["random_return"]["mean"]
 
@@ -318,31 +354,49 @@ def main() -> None:
             res = sweep_trpo(config, expert, runs, print, norm, ckpt, budget, plateau)
         final = res["final_returns"].mean(axis=1)
         normalized = norm(final)
+        final_det = res["final_returns_deterministic"].mean(axis=1)
+        normalized_det = norm(final_det)
+
+        def size_table(norm_runs, raw_runs):
+            return {
+                str(n): dict(
+                    mean=float(np.mean([norm_runs[i] for i, r in enumerate(runs) if r[0] == n])),
+                    std=float(np.std([norm_runs[i] for i, r in enumerate(runs) if r[0] == n])),
+                    raw=float(np.mean([raw_runs[i] for i, r in enumerate(runs) if r[0] == n])),
+                )
+                for n in sizes
+            }
+
         entry = dict(
             config=to_dict(config),
             complete=res.get("complete", True),
+            commit=info["commit"],
+            commit_state=info["commit_state"],
+            # 'table' and the runs' eval_return/normalized: sampled actions; the *_deterministic
+            # ones: the policy's mode (the released pipeline's score), the same episodes' starts
+            evaluation=dict(episodes=config.eval_episodes, modes=["sampled", "deterministic"]),
             runs=[
                 dict(
                     num_trajs=n,
                     seed=s,
                     eval_return=float(final[i]),
                     normalized=float(normalized[i]),
+                    eval_return_deterministic=float(final_det[i]),
+                    normalized_deterministic=float(normalized_det[i]),
                 )
                 for i, (n, s) in enumerate(runs)
             ],
-            table={
-                str(n): dict(
-                    mean=float(np.mean([normalized[i] for i, r in enumerate(runs) if r[0] == n])),
-                    std=float(np.std([normalized[i] for i, r in enumerate(runs) if r[0] == n])),
-                    raw=float(np.mean([final[i] for i, r in enumerate(runs) if r[0] == n])),
-                )
-                for n in sizes
-            },
+            table=size_table(normalized, final),
+            table_deterministic=size_table(normalized_det, final_det),
             compile_s=res["compile_s"],
             run_s=res["run_s"],
         )
+        if "best_step" in res:  # BC: the kept snapshot's step
+            for i, run in enumerate(entry["runs"]):
+                run["best_step"] = int(res["best_step"][i])
         if "eval_curve" in res:
             entry["eval_curve"] = res["eval_curve"].tolist()
+            entry["eval_curve_deterministic"] = res["eval_curve_deterministic"].tolist()
             entry["eval_iteration"] = res["eval_iteration"]
             entry["iterations_done"] = res["eval_iteration"][-1]
             if res["stopped_at"] is not None:
@@ -358,14 +412,16 @@ def main() -> None:
         result["algorithms"][name] = entry
         result["wall_s"] = time.perf_counter() - t_all
         out_path.write_text(json.dumps(result))  # after every algorithm: an interruption loses one
-        row = "  ".join(
-            f"{n}: {entry['table'][str(n)]['mean']:.2f}±{entry['table'][str(n)]['std']:.2f}"
-            for n in sizes
-        )
         state = "" if entry["complete"] else f"  [partial: {entry['iterations_done']} iterations]"
-        print(
-            f"{args.task} {name:<9} normalised  {row}   ({res['compile_s']:.0f} s compile, {res['run_s']:.0f} s run){state}"
-        )
+        for label, key in (("mode", "table_deterministic"), ("sampled", "table")):
+            row = "  ".join(
+                f"{n}: {entry[key][str(n)]['mean']:.2f}±{entry[key][str(n)]['std']:.2f}"
+                for n in sizes
+            )
+            print(
+                f"{args.task} {name:<9} normalised ({label:<7})  {row}   "
+                f"({res['compile_s']:.0f} s compile, {res['run_s']:.0f} s run){state}"
+            )
     print(f"wrote {out_path}")
 
 

@@ -83,7 +83,7 @@ from gmmil_jax.envs.classic import CLASSIC_TASKS  # noqa: E402
 from gmmil_jax.envs.mujoco import MUJOCO_TASKS  # noqa: E402
 from gmmil_jax.networks import ObsStats, PolicyNetwork, make_policy  # noqa: E402
 from gmmil_jax.rollout import ActFn, policy_act_fn  # noqa: E402
-from gmmil_jax.trainer import RunFolderError, load_run_config  # noqa: E402
+from gmmil_jax.runs import RunFolderError, load_run_config  # noqa: E402
 
 CAMERAS: dict[str, dict[str, Any]] = {
     "hopper": dict(distance=3.0, elevation=-15.0, azimuth=90.0, track=True),
@@ -413,7 +413,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(args.out) if args.out else None
         if out is not None and out.suffix.lower() == ".mp4" and not out.parent.is_dir():
             raise RenderError(f"cannot write {out}: folder {out.parent} does not exist")
-        task = envs.make_raw(config.env, physics=config.physics)  # the run's own physics
+        # the run's own physics profile; either backend renders (only qpos is read)
+        task = envs.make_raw(config.env, physics=config.physics, backend=config.backend)
         if mj_model_of(task) is None:
             raise RenderError(f"'{config.env}' has no MuJoCo model to render")
         step, policy, params, stats = restore_policy(run, config, args.run_index)

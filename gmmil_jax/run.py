@@ -32,14 +32,9 @@ from gmmil_jax.config import (
     preset,
     validate,
 )
-from gmmil_jax.experts import ExpertError, physics_warning
-from gmmil_jax.trainer import (
-    RunFolderError,
-    TrainingDivergedError,
-    cpu_warning,
-    latest_run,
-    train,
-)
+from gmmil_jax.experts import ExpertError, expert_data_for, physics_warning
+from gmmil_jax.loop import TrainingDivergedError, train
+from gmmil_jax.runs import RunFolderError, cpu_warning, latest_run, load_run_config
 
 
 class _Parser(argparse.ArgumentParser):
@@ -149,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
             resume = latest_run(run_dir) if args.resume == "" else Path(run_dir) / args.resume
             if not (resume / "config.json").is_file():
                 raise RunFolderError(f"no run to resume at {resume} (no config.json)")
-            config = TrainConfig()  # replaced by the run's own config
+            config = load_run_config(resume)  # a run continues with the config it started with
         else:
             task = getattr(args, "env", TrainConfig.env)
             envs.spec(task)  # unknown task: one clear line before anything is built
@@ -164,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError("--algo bc trains on one process; drop --distributed")
             train_bc(config)
         else:
-            train(config, resume=resume)
+            # The demonstrations are resolved here: dataset errors surface before any write.
+            expert = expert_data_for(config) if config.algo != "true-reward" else None
+            train(config, resume=resume, expert=expert)
     except (
         ValueError,
         RunFolderError,

@@ -3,7 +3,8 @@
 import pytest
 
 from gmmil_jax.config import preset
-from gmmil_jax.trainer import train
+from gmmil_jax.experts import expert_data_for
+from gmmil_jax.loop import train
 
 
 @pytest.mark.slow
@@ -17,6 +18,6 @@ def test_gmmil_imitates_cartpole_from_one_trajectory(tmp_path):
         chunk_size=20,
         run_dir=str(tmp_path),
     )
-    result = train(config, log=lambda s: None)
+    result = train(config, expert=expert_data_for(config), log=lambda s: None)
     scores = result.summary["normalized_score"]
     assert min(scores) >= 0.9, scores

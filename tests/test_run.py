@@ -267,7 +267,7 @@ def test_resume_with_another_network_is_refused(smoke_run, tmp_path):
 
 def test_humanoid_on_a_cpu_warns_with_a_time_estimate():
     from gmmil_jax.config import preset
-    from gmmil_jax.trainer import cpu_warning
+    from gmmil_jax.runs import cpu_warning
 
     warning = cpu_warning(preset("humanoid", algo="gmmil"))
     assert warning and "humanoid on a CPU-only machine" in warning and " h here" in warning

@@ -39,10 +39,10 @@ for shard in (True, False):
     # The whole host loop too: two chunks (the second one takes the first one's output
     # shardings), evaluation and checkpoints.
     import dataclasses, tempfile
-    from gmmil_jax.trainer import train
+    from gmmil_jax.loop import train
     with tempfile.TemporaryDirectory() as tmp:
         result = train(dataclasses.replace(config, iterations=4, run_dir=tmp, name="r"),
-                       log=lambda _: None)
+                       expert=experts.expert_data_for(config), log=lambda _: None)
     out[str(shard)]["train_params"] = [
         np.asarray(x).ravel()[:50].tolist() for x in jax.tree.leaves(result.state.policy_params)
     ]

@@ -10,13 +10,8 @@ import pytest
 
 from gmmil_jax import costs
 from gmmil_jax.config import preset
-from gmmil_jax.trainer import (
-    Trainer,
-    TrainingDivergedError,
-    chunk_length,
-    seed_keys,
-    train,
-)
+from gmmil_jax.loop import TrainingDivergedError, train
+from gmmil_jax.trainer import Trainer, chunk_length, seed_keys
 
 TINY = dict(
     num_envs=4,
@@ -148,7 +143,7 @@ def test_disk_full_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, m
     import errno
 
     from gmmil_jax import checkpoints
-    from gmmil_jax.trainer import RunFolderError
+    from gmmil_jax.runs import RunFolderError
 
     real_save = checkpoints.save
 
@@ -226,3 +221,78 @@ def test_running_obs_norm_is_refused_for_imitation():
 
     with pytest.raises(ValueError, match="true-reward training only"):
         validate(preset("cartpole", algo="gmmil", obs_norm="running"))
+
+
+# ----------------------------------------------------------------------------- issue 15
+
+
+def _spy_zero_cost():
+    """A cost learner whose reward is 0; its metric is the batch's mean log π(a|s)."""
+    import jax.numpy as jnp
+
+    def reward(state, batch, weights=None):
+        return jnp.zeros_like(batch.reward), dict(spy_logp=jnp.mean(batch.log_prob))
+
+    return dataclasses.replace(costs.true_reward(), reward=reward, name="spy")
+
+
+@pytest.mark.parametrize("mode", ["reward", "surrogate"])
+def test_causal_entropy_bonus_is_in_the_reward_before_gae(mode):
+    """Released GAIL (``ImitationOptimizer.step``): rcurr += −policy_ent_reg · log π(a|s)
+    of the sampling policy, before the advantages. With a zero cost the rewards TRPO sees
+    are exactly that bonus; the old ``surrogate`` option leaves the rewards at 0."""
+    lam = 0.25
+    config = tiny(trpo={"entropy_coef": lam, "entropy_bonus": mode})
+    trainer = Trainer(config, cost=_spy_zero_cost())
+    state = trainer.init(seed_keys(config))
+    _, m = trainer.chunk(state)
+    m = jax.tree.map(np.asarray, m)
+    if mode == "reward":
+        ref = -lam * m["spy_logp"]  # −λ · mean log π(a|s) over the batch
+        np.testing.assert_allclose(m["learned_reward"], ref, rtol=1e-5)
+        np.testing.assert_allclose(m["entropy_bonus"], ref, rtol=1e-5)
+        assert (m["learned_reward"] > 0).all()  # −log π > 0 for a stochastic policy
+    else:
+        np.testing.assert_array_equal(m["learned_reward"], 0.0)
+
+
+def _np_mlp(layers, x):
+    names = sorted(layers, key=lambda s: int(s.split("_")[1]))
+    h = np.asarray(x, np.float64)
+    for i, name in enumerate(names):
+        h = h @ np.asarray(layers[name]["kernel"], np.float64) + np.asarray(layers[name]["bias"])
+        h = np.tanh(h) if i < len(names) - 1 else h
+    return h
+
+
+def test_evaluation_records_the_mode_and_samples(tmp_path):
+    """Every evaluation scores the policy's mode too (the released pipeline: argmax of a
+    Gibbs policy's probabilities, ``sample_actions(deterministic=True)``), recorded in
+    metrics.jsonl and summary.json beside the sampled figure."""
+    from gmmil_jax.rollout import policy_act_fn
+
+    config = tiny(run_dir=str(tmp_path), name="modes", num_seeds=2)
+    result = train(config, log=lambda s: None)
+    summary = json.loads((tmp_path / "modes" / "summary.json").read_text())
+    for key in ("eval_return_mean", "eval_return_deterministic_mean"):
+        assert len(summary[key]) == 2 and np.isfinite(summary[key]).all()
+    assert summary["normalized_score_deterministic"] is not None
+    rows = [json.loads(x) for x in (tmp_path / "modes" / "metrics.jsonl").read_text().splitlines()]
+    assert "eval_return_deterministic" in rows[-1] and "eval_return" in rows[-1]
+    np.testing.assert_allclose(
+        summary["eval_return_deterministic_mean"], result.eval_returns_deterministic.mean(1)
+    )
+    # the mode is the argmax of the NumPy logits on standardised observations
+    trainer = Trainer(config)
+    one = jax.tree.map(lambda x: np.asarray(x)[0], result.state)
+    obs = np.random.default_rng(0).normal(size=(64, 4)) * [1.0, 1.0, 0.1, 1.0]
+    act = policy_act_fn(trainer.policy, one.policy_params, one.obs_stats, True)
+    x = (obs - np.asarray(one.obs_stats.mean)) / np.asarray(one.obs_stats.std)
+    ref = np.argmax(_np_mlp(one.policy_params["params"], x), axis=1)
+    np.testing.assert_array_equal(np.asarray(act(jax.random.PRNGKey(0), obs)), ref)
+    # and the trainer's mode evaluation is the eval_deterministic one
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, 3))(seed_keys(config))
+    sampled, mode = trainer.evaluate_modes(result.state, keys)
+    det = Trainer(dataclasses.replace(config, eval_deterministic=True)).evaluate(result.state, keys)
+    np.testing.assert_array_equal(np.asarray(mode), np.asarray(det))
+    np.testing.assert_array_equal(np.asarray(sampled), np.asarray(trainer.evaluate(result.state, keys)))
