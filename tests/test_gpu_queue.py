@@ -1,0 +1,127 @@
+"""The accelerator queue's dry run on the CPU (benchmarks/gpu_queue.sh, QUEUE_PROFILE=toy):
+prepare, start, wait, copy, a cut, and two more holds that resume from what came back."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tarfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "benchmarks" / "gpu_queue.sh"
+# The queue runs a snapshot of HEAD; its own files go on top as they are here, so that
+# the test checks this version of them before it is committed.
+OVERLAY = ["benchmarks/gpu_queue.py", "benchmarks/gpu_queue.sh"]
+
+
+def _git_ok() -> bool:
+    return (
+        shutil.which("git") is not None
+        and subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True
+        ).returncode
+        == 0
+    )
+
+
+def _sh(entry: str, env: dict, *args: str, timeout: float = 600) -> str:
+    out = subprocess.run(
+        ["bash", str(SCRIPT), entry, *args], cwd=REPO, env=env, capture_output=True,
+        text=True, timeout=timeout,
+    )  # fmt: skip
+    assert out.returncode == 0, f"{entry}: {out.stdout[-3000:]}\n{out.stderr[-3000:]}"
+    return out.stdout
+
+
+def _hold(env: dict, root: Path, out: Path, state: Path, **extra: str) -> str:
+    """One hold: start, then wait; what came back goes into the carried state."""
+    shutil.rmtree(root, ignore_errors=True)  # a fresh machine
+    out.mkdir(parents=True)
+    env = dict(env, QUEUE_ROOT=str(root), OUT=str(out), **extra)
+    log = _sh("start", env) + _sh("wait", env)
+    files = sorted(p.name for p in out.iterdir())
+    assert len(files) <= 8, files
+    assert all((out / f).stat().st_size <= 16 * 2**20 for f in files)
+    for f in out.glob("*.tar.gz"):  # the copy out of files_at into .gpu/state
+        shutil.copy2(f, state / f.name)
+    return log
+
+
+def _members(tar: Path) -> list[str]:
+    with tarfile.open(tar) as t:
+        return t.getnames()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _git_ok(), reason="needs the repository's git history (git archive)")
+def test_queue_dry_run_start_wait_cut_resume(tmp_path):
+    gpu = tmp_path / "gpu"
+    state = gpu / "state"
+    gpu.mkdir()
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
+    env = dict(
+        os.environ, PATH=path, QUEUE_PROFILE="toy", QUEUE_SKIP_WHEELS="1",
+        QUEUE_GPU_DIR=str(gpu), QUEUE_TOY_BENCH="witness", QUEUE_TOY_ALGOS="bc",
+        QUEUE_WAIT_S="500", JAX_PLATFORMS="cpu",
+    )  # fmt: skip
+    env.pop("GMMIL_COMMIT", None)
+    _sh("prepare", env, "--overlay", *OVERLAY)
+    commit = (gpu / "commit").read_text().strip()
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True
+    ).stdout.strip()
+    assert commit.startswith(head + "+")
+
+    # Hold 1, cut: the wait returns once the experts are recorded, then the machine "goes
+    # back" (the detached queue is killed mid-way and its folder is gone).
+    root = tmp_path / "root"
+    log1 = _hold(env, root, tmp_path / "out1", state, QUEUE_WAIT_FOR="experts")
+    assert "queue started" in log1 and "jax" in log1
+    pid = int((root / "pid").read_text())
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    status1 = json.loads((tmp_path / "out1" / "queue.json").read_text())
+    assert status1["commit"] == commit
+    assert status1["environment"]["commit"] == commit
+    assert status1["environment"]["gmmil_jax"].startswith(str(root / "src"))  # the snapshot
+    experts = next(i for i in status1["items"] if i["item"] == "experts")
+    assert experts["tasks"]["cartpole"]["state"] == "trained"
+    assert "experts/cartpole/expert.json" in _members(tmp_path / "out1" / "experts.tar.gz")
+
+    # Hold 2: resumes from the carried tars; the toy target is never reached, so the
+    # expert continues from the one that came back; everything else runs to the end.
+    log2 = _hold(env, root, tmp_path / "out2", state)
+    assert "resumes from" in log2 and "queue done" in log2
+    qlog = (tmp_path / "out2" / "queue.log").read_text()
+    assert "expert cartpole: continues from" in qlog
+    with tarfile.open(tmp_path / "out2" / "experts.tar.gz") as t:
+        record = json.load(t.extractfile("experts/cartpole/expert.json"))
+    assert len(record["sessions"]) == 2  # the first hold's training and this one's
+    assert record["environment"]["commit"] == commit
+    bench = _members(tmp_path / "out2" / "bench.tar.gz")
+    assert "bench/done/witness" in bench
+    witness = [m for m in bench if m.startswith("bench/witness-") and m.endswith(".json")]
+    with tarfile.open(tmp_path / "out2" / "bench.tar.gz") as t:
+        assert json.load(t.extractfile(witness[0]))["environment"]["commit"] == commit
+    with tarfile.open(tmp_path / "out2" / "sweep.tar.gz") as t:
+        assert "sweep/done/sweep-cartpole" in t.getnames()
+        sweep = json.load(t.extractfile("sweep/sweep-cartpole/cartpole.json"))
+    assert sweep["algorithms"]["bc"]["complete"]
+    assert sweep["environment"]["commit"] == commit
+
+    # Hold 3, nothing left but the expert (left out here): every finished item is skipped.
+    _hold(env, root, tmp_path / "out3", state, QUEUE_EXPERTS="")
+    qlog = (tmp_path / "out3" / "queue.log").read_text()
+    assert "bench:witness: done in an earlier hold, skipped" in qlog
+    assert "sweep:cartpole: done in an earlier hold, skipped" in qlog
+    status3 = json.loads((tmp_path / "out3" / "queue.json").read_text())
+    assert [i["item"] for i in status3["items"]] == ["experts"]  # "nothing to train"
