@@ -1,6 +1,6 @@
 """Learning curves of one or several runs in one PNG: ``python -m gmmil_jax.plot RUN [RUN ...]``.
 
-``load_curves(run_dir)`` reads a run folder written by ``gmmil_jax.trainer.train``
+``load_curves(run_dir)`` reads a run folder written by ``gmmil_jax.loop.train``
 (``config.json`` and ``metrics.jsonl``) into numpy arrays; ``make_figure`` draws them;
 ``plot_runs`` saves that figure as a PNG. Panels, each only where some run has data:
 
@@ -30,15 +30,12 @@ import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.ticker import MaxNLocator
 
-matplotlib.use("Agg")  # files only, never a window (headless machines)
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from gmmil_jax import experts  # noqa: E402
+from gmmil_jax import experts
+from gmmil_jax.plotting import mean_band, panel_grid, plt, save_png, style_axes
+from gmmil_jax.plotting import grid_shape as _grid_shape
 
 X_AXES = ("iteration", "env_steps")
 X_LABELS = {"iteration": "iteration", "env_steps": "environment steps (per seed)"}
@@ -157,8 +154,7 @@ def panels_for(curves_list: Sequence[dict[str, Any]]) -> list[str]:
 
 def grid_shape(num_panels: int) -> tuple[int, int]:
     """(rows, columns) of the panel grid: at most two columns."""
-    cols = min(2, num_panels)
-    return math.ceil(num_panels / cols), cols
+    return _grid_shape(num_panels, 2)
 
 
 def figure_pixels(num_panels: int, dpi: int = DPI) -> tuple[int, int]:
@@ -197,19 +193,10 @@ def make_figure(curves_list: Sequence[dict[str, Any]], x: str = "iteration") -> 
     fig = plt.figure(figsize=(width / DPI, height / DPI), dpi=DPI)
     # Margins in inches, so that the layout holds for any grid. The legend gets its own
     # strip at the top so that it never covers a curve.
-    fig_w, fig_h = width / DPI, height / DPI
     legend_in = 0.35 + 0.2 * math.ceil(len(curves_list) / 2)  # title row + entry rows
-    top_in, bottom_in, gap_in = legend_in + 0.3, 0.5, 0.8  # gap: x label + next title
-    axes_h = (fig_h - top_in - bottom_in - gap_in * (rows - 1)) / rows
-    fig.subplots_adjust(
-        left=0.75 / fig_w,
-        right=1.0 - 0.2 / fig_w,
-        bottom=bottom_in / fig_h,
-        top=1.0 - top_in / fig_h,
-        hspace=gap_in / axes_h,
-        wspace=0.8 / ((fig_w - 0.95 - 0.8 * (cols - 1)) / cols),
+    axes = panel_grid(
+        fig, rows, cols, left=0.75, right=0.2, top=legend_in + 0.3, bottom=0.5, wgap=0.8, hgap=0.8
     )
-    axes = fig.subplots(rows, cols, squeeze=False).ravel()
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     tasks = {c["env"] for c in curves_list}
     names = [c["name"] for c in curves_list]
@@ -226,16 +213,12 @@ def make_figure(curves_list: Sequence[dict[str, Any]], x: str = "iteration") -> 
                 continue
             mean, lo, hi = _mean_min_max(values)
             marker = "o" if len(xs) <= 30 else None
-            ax.plot(xs, mean, color=colour, lw=1.6, marker=marker, ms=3)
-            if values.shape[1] > 1:
-                ax.fill_between(xs, lo, hi, color=colour, alpha=0.2, lw=0)
+            band = (lo, hi) if values.shape[1] > 1 else None
+            mean_band(ax, xs, mean, band, colour, 0.2, lw=1.6, marker=marker, ms=3)
         handles.append(plt.Line2D([], [], color=colour, lw=1.6, label=label))
     for ax, panel in zip(axes, panels):
-        ax.set_title(PANEL_TITLES[panel], fontsize=10)
-        ax.set_xlabel(X_LABELS[x], fontsize=9)
-        ax.tick_params(labelsize=8)
+        style_axes(ax, PANEL_TITLES[panel], X_LABELS[x])
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.grid(alpha=0.3)
         if not ax.lines:
             ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes)
         elif panel == "mmd2":
@@ -274,13 +257,7 @@ def plot_runs(
     if not out.parent.is_dir():
         raise PlotError(f"cannot write {out}: folder {out.parent} does not exist")
     fig = make_figure(curves_list, x)
-    try:
-        fig.savefig(out, dpi=DPI, format="png")
-    except OSError as err:
-        raise PlotError(f"cannot write {out}: {err.strerror or err}") from None
-    finally:
-        plt.close(fig)
-    return out
+    return save_png(fig, out, DPI, PlotError, "cannot write {path}: {reason}")
 
 
 # ----------------------------------------------------------------------------- command line

@@ -22,7 +22,8 @@ from gmmil_jax.plot import (
     make_figure,
     panels_for,
 )
-from gmmil_jax.trainer import train
+from gmmil_jax.experts import expert_data_for
+from gmmil_jax.loop import train
 
 C0, C1 = (np.array(matplotlib.colors.to_rgb(c)) for c in ("C0", "C1"))
 
@@ -47,7 +48,7 @@ def run(tmp_path_factory):
         run_dir=str(root),
         name="gm",
     )
-    train(config, log=lambda _: None)
+    train(config, expert=expert_data_for(config), log=lambda _: None)
     return root / "gm"
 
 
