@@ -2,9 +2,12 @@
 
     python experiments/report.py results/cartpole.json results/protocol/acrobot.json
 
-One table per file: a row per algorithm, a column per dataset size, each cell the mean ±
-std over seeds of (return − random) / (expert − random), then the iterations, seeds,
-device and the algorithm's compile + run time.
+One table per file: two rows per algorithm, the evaluation on the policy's mode (the
+released GAIL pipeline's score, to set beside published rows) and on sampled actions
+(results written before both were recorded have the sampled row only), a column per
+dataset size, each cell the mean ± std over seeds of (return − random) / (expert −
+random), then the iterations, the commit that made the row (``+dirty`` where the code
+differed from it), and the algorithm's compile + run time.
 """
 
 from __future__ import annotations
@@ -22,21 +25,29 @@ def table(path: Path) -> str:
     lines = [
         f"**{result['task']}** (`{path}`; {len(result['seeds'])} seeds; {device})",
         "",
-        "| algorithm | "
+        "| algorithm | evaluation | "
         + " | ".join(f"{n} traj." for n in sizes)
-        + " | iterations | wall (compile + run) |",
-        "|---|" + "---|" * (len(sizes) + 2),
+        + " | iterations | commit | wall (compile + run) |",
+        "|---|---|" + "---|" * (len(sizes) + 3),
     ]
+    default_commit = result.get("environment", {}).get("commit") or "?"
     for algo, entry in result["algorithms"].items():
-        cells = [
-            f"{entry['table'][n]['mean']:.2f} ± {entry['table'][n]['std']:.2f}"
-            if n in entry["table"]
-            else "–"
-            for n in sizes
-        ]
         iters = entry["config"].get("iterations", "–") if algo != "bc" else "–"
         wall = f"{entry['compile_s']:.0f} + {entry['run_s']:.0f} s"
-        lines.append(f"| {algo} | " + " | ".join(cells) + f" | {iters} | {wall} |")
+        commit = entry.get("commit") or f"{default_commit} (file)"
+        commit += "+dirty" if entry.get("commit_state") == "dirty" else ""
+        for label, key in (("mode", "table_deterministic"), ("sampled", "table")):
+            if key not in entry:
+                continue
+            cells = [
+                f"{entry[key][n]['mean']:.2f} ± {entry[key][n]['std']:.2f}"
+                if n in entry[key]
+                else "–"
+                for n in sizes
+            ]
+            lines.append(
+                f"| {algo} | {label} | " + " | ".join(cells) + f" | {iters} | {commit} | {wall} |"
+            )
     return "\n".join(lines)
 
 

@@ -114,8 +114,9 @@ def make_bc(config: TrainConfig):
             better = acc > best_acc  # the first of equal scores, as argmax
             best = jax.tree.map(lambda a, b: jnp.where(better, a, b), prm, best)
             step = (i + 1) * bc.eval_every
-            carry = (prm, s, best, jnp.where(better, acc, best_acc), jnp.where(better, step, best_step))
-            return carry, (acc, loss)
+            best_acc = jnp.where(better, acc, best_acc)
+            best_step = jnp.where(better, step, best_step)
+            return (prm, s, best, best_acc, best_step), (acc, loss)
 
         init = (params, opt.init(params), params, jnp.float32(-jnp.inf), jnp.int32(0))
         (_, _, best, best_acc, best_step), (accs, losses) = jax.lax.scan(

@@ -40,7 +40,9 @@ class TRPOConfig:
     accept_ratio: float = 0.1
     """Accept a step whose gain is at least this fraction of the predicted gain."""
     entropy_coef: float = 0.0
-    """Weight λ of the causal-entropy bonus in the surrogate."""
+    """Weight λ of the policy's causal-entropy bonus (GAIL's λ; see entropy_bonus)."""
+    entropy_bonus: Literal["reward", "surrogate"] = "reward"
+    """Where λ enters: 'reward' adds −λ log π(a|s) of the sampling policy to every reward before GAE (the causal entropy, as GAIL's released code), 'surrogate' adds λ·H(π) to the TRPO surrogate (this package before)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +67,8 @@ class GMMILConfig:
     """Re-estimate σ₁ (expert vs current policy) every this many iterations (0: never)."""
     median_samples: int = 2048
     """Rows subsampled from each set for the median heuristic."""
+    sigma2_pairs: Literal["all", "distinct"] = "all"
+    """σ₂'s median over 'all' ordered expert pairs, the M zero self-distances included (the authors' code), or over the 'distinct' pairs i < j only."""
     block_size: int = 2048
     """Rows per block in the blockwise kernel evaluation (memory ∝ block_size²)."""
     precision: Literal["highest", "high", "default"] = "highest"
@@ -83,6 +87,22 @@ class GAILConfig:
     """Hidden widths of the discriminator MLP (tanh)."""
     steps: int = 1
     """Adam steps per iteration."""
+    entropy_reg: float = 1e-3
+    """Weight of the discriminator's entropy regulariser: the loss subtracts this times the mean Bernoulli entropy of D on both sides (released GAIL; 0: none, this package before)."""
+    input_norm: Literal["running", "fixed"] = "running"
+    """Input standardisation: 'running' moments that start from the expert data and take in every update's policy batch and expert sample (released GAIL), or 'fixed' at the expert data's."""
+    zero_init_output: bool = True
+    """Zero-initialise the output layer, so D = ½ everywhere at first (released GAIL); off: a random layer."""
+    discrete_head: Literal["per-action", "one-hot"] = "per-action"
+    """Discrete actions: 'per-action' maps the standardised observation to one logit per action and takes the taken action's (released GAIL); 'one-hot' feeds [s, onehot(a)] to a single logit (this package before)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearConfig:
+    """FEM's and GTAL's linear cost class (gmmil_jax.costs.linear)."""
+
+    features: Literal["blocked", "additive"] = "blocked"
+    """Discrete actions: 'blocked' puts [s, (0.01 s)²] in the block of the taken action, plus a constant (GAIL's released LinearReward); 'additive' uses [x, (0.01 x)², 1] of x = [s, onehot(a)] (this package before). Continuous actions use [x, (0.01 x)², 1] of [s, a] either way."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,10 +113,10 @@ class BCConfig:
     """Adam learning rate."""
     batch_size: int = 128
     """Minibatch size."""
-    steps: int = 5000
-    """Adam steps."""
+    steps: int = 1000
+    """Adam steps (released: 1,000 on the classic tasks, 20,000 on MuJoCo; the presets)."""
     eval_every: int = 100
-    """Validation-loss check interval (steps); the best parameters are kept."""
+    """Validation interval (steps; released: 100 classic, 1,000 MuJoCo); the snapshot with the best validation accuracy is kept (discrete: minus the NLL, continuous: minus the squared error of the mean)."""
     train_fraction: float = 0.7
     """Fraction of the expert pairs used for training (the rest validates)."""
 
@@ -109,6 +129,8 @@ class TrainConfig:
     """Task name (see gmmil_jax.envs.names())."""
     physics: Literal["faithful", "fast"] = "faithful"
     """Simulator settings of a MuJoCo task: 'faithful' (gymnasium's model) or 'fast' (fewer solver iterations, humanoid without self-collisions; drift and speed in benchmarks/NOTES.md item 19). The training, evaluation and rendering environments all use it."""
+    backend: Literal["auto", "mjx", "mujoco"] = "auto"
+    """Who integrates a MuJoCo task's physics: 'mjx', 'mujoco' (MuJoCo's C engine, gymnasium's, called from the compiled loop) or 'auto' (the C engine on a CPU platform, MJX on an accelerator); the resolved choice is printed and recorded in summary.json. Classic tasks: 'auto' only."""
     algo: Literal["gmmil", "gmmil-is", "gail", "fem", "gtal", "bc", "true-reward"] = "gmmil"
     """Algorithm: an imitation cost learner, bc, or 'true-reward' (trains on the task reward: experts)."""
     num_trajs: int = 10
@@ -159,6 +181,8 @@ class TrainConfig:
     """GMMIL cost settings."""
     gail: GAILConfig = GAILConfig()
     """GAIL discriminator settings."""
+    linear: LinearConfig = LinearConfig()
+    """FEM / GTAL cost class."""
     bc: BCConfig = BCConfig()
     """Behavioural cloning settings."""
     eval_episodes: int = 50
@@ -166,7 +190,7 @@ class TrainConfig:
     eval_every: int = 1
     """Evaluate every this many chunks (0: only at the end)."""
     eval_deterministic: bool = False
-    """Evaluate with the mode of the policy instead of sampling from it."""
+    """Headline evaluation (progress line, render's default): the policy's mode instead of a sample. Every evaluation records both figures either way (eval_return and eval_return_deterministic)."""
     run_dir: str = "runs"
     """Folder that holds one sub-folder per run."""
     name: Optional[str] = None
@@ -203,6 +227,8 @@ _PRESETS: dict[str, dict[str, Any]] = {
     ),
 }
 
+_MUJOCO_TASKS = ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
+
 _ALGO_PRESETS: dict[str, dict[str, Any]] = {
     # Fig. 4: five importance-weighted TRPO updates per batch.
     "gmmil-is": dict(updates_per_batch=5),
@@ -214,7 +240,10 @@ def preset(task: str, algo: str | None = None, **overrides: Any) -> TrainConfig:
 
     Nested configs may be given as dicts: ``preset("cartpole", trpo={"max_kl": 0.02})``.
     """
-    base = dataclasses.replace(TrainConfig(), env=task, **_PRESETS.get(task, {}))
+    task_preset = dict(_PRESETS.get(task, {}))
+    if task in _MUJOCO_TASKS:  # released BC schedule on MuJoCo: 20,000 steps, checked every 1,000
+        task_preset["bc"] = dict(steps=20000, eval_every=1000)
+    base = replace(dataclasses.replace(TrainConfig(), env=task), **task_preset)
     algo = algo or overrides.pop("algo", None) or base.algo
     base = replace(base, algo=algo, **_ALGO_PRESETS.get(algo, {}))
     return replace(base, **overrides)
@@ -357,6 +386,7 @@ def validate(config: TrainConfig) -> None:
         ("gail.steps", config.gail.steps),
         ("bc.steps", config.bc.steps),
         ("bc.batch_size", config.bc.batch_size),
+        ("bc.eval_every", config.bc.eval_every),
         ("gmmil.block_size", config.gmmil.block_size),
         ("gmmil.median_samples", config.gmmil.median_samples),
     ]:
@@ -372,6 +402,8 @@ def validate(config: TrainConfig) -> None:
         )
     if config.subsample is not None and config.subsample <= 0:
         raise ValueError(f"--subsample must be positive, got {config.subsample}")
+    if config.gail.entropy_reg < 0 or config.trpo.entropy_coef < 0:
+        raise ValueError("--gail.entropy-reg and --trpo.entropy-coef must be ≥ 0")
     if config.gail.lr <= 0 or config.bc.lr <= 0 or config.value.lr <= 0:
         raise ValueError("learning rates must be positive")
     if not 0.0 < config.bc.train_fraction < 1.0:
@@ -389,6 +421,10 @@ def validate(config: TrainConfig) -> None:
         raise ValueError("--updates-per-batch > 1 needs an imitation cost (it reuses a batch)")
     if any(w <= 0 for w in config.policy_hidden + config.value_hidden + config.gail.hidden):
         raise ValueError("hidden layer widths must be positive")
+    if config.backend != "auto":
+        from gmmil_jax import envs  # not at module level: envs does not need the config
+
+        envs.check_backend_for(config.env, config.backend)  # a MuJoCo task, a known backend
     if config.physics != "faithful":
         from gmmil_jax import envs  # not at module level: envs does not need the config
 

@@ -255,10 +255,14 @@ def median_sq_distance(
     max_samples: int = 2048,
     x_weights: jax.Array | None = None,
     y_weights: jax.Array | None = None,
+    pairs: str = "distinct",
 ) -> jax.Array:
     """Median heuristic: the median of squared pairwise distances ‖x_i − y_j‖².
 
-    With ``y=None``, the distinct pairs i < j within ``x``. Sets larger than
+    With ``y=None``, the pairs within ``x``: the distinct pairs i < j
+    (``pairs="distinct"``), or ``"all"`` ordered pairs (i, j), the zero self-distances
+    i = j included, as the GMMIL authors' code takes the median of the whole M × M
+    distance matrix (it matters only for small sets: M zeros among M² entries). Sets larger than
     ``max_samples`` are subsampled without replacement (``key`` required then), so the
     cost is at most ``max_samples²`` distances. Rows with weight 0 (padding) are left out.
     """
@@ -274,13 +278,14 @@ def median_sq_distance(
 
     kx, ky = (None, None) if key is None else jax.random.split(key)
     xs, wx = sub(x, x_weights, kx)
+    if pairs not in ("distinct", "all"):
+        raise ValueError(f"median_sq_distance: pairs must be 'distinct' or 'all', got {pairs!r}")
     if y is None:
-        d = sq_distances(xs, xs)
-        valid = (
-            wx[:, None]
-            & wx[None, :]
-            & (jnp.arange(xs.shape[0])[:, None] < jnp.arange(xs.shape[0])[None, :])
-        )
+        i = jnp.arange(xs.shape[0])
+        same = i[:, None] == i[None, :]
+        d = jnp.where(same, 0.0, sq_distances(xs, xs))  # exact zeros on the diagonal
+        order = (i[:, None] < i[None, :]) if pairs == "distinct" else jnp.ones_like(same)
+        valid = wx[:, None] & wx[None, :] & order
     else:
         ys, wy = sub(y, y_weights, ky)
         d = sq_distances(xs, ys)

@@ -208,6 +208,9 @@ def trpo_step(
 
     Maximises the importance-sampled surrogate
         L(θ) = mean_i [ π_θ(a_i|s_i) / π_b(a_i|s_i) · A_i ] + c_H · mean_i H(π_θ(·|s_i))
+
+    (c_H = ``entropy_coef`` with ``entropy_bonus="surrogate"``; with ``"reward"``, the
+    default, c_H = 0 here and the trainer adds −λ log π(a|s) to the rewards instead)
     subject to mean KL(π_θold ‖ π_θ) ≤ max_kl: the natural direction s = F⁻¹g comes from
     ``conjugate_gradient`` with ``fisher_vector_product`` on a random ``fvp_fraction`` of
     the batch, is scaled to the trust region, β = sqrt(2·max_kl / sᵀFs), and checked by
@@ -224,7 +227,8 @@ def trpo_step(
         new_dist = policy.apply(unravel(flat_p), stats, obs)
         ratio = jnp.exp(dist.log_prob(new_dist, actions) - logp_b)
         ent = jnp.mean(dist.entropy(new_dist))
-        return jnp.mean(ratio * advantages) + config.entropy_coef * ent
+        coef = config.entropy_coef if config.entropy_bonus == "surrogate" else 0.0
+        return jnp.mean(ratio * advantages) + coef * ent
 
     def mean_kl(flat_p, o, od):
         return jnp.mean(dist.kl(od, policy.apply(unravel(flat_p), stats, o)))

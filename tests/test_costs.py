@@ -8,9 +8,13 @@ docstring, written here from those formulas:
 * features x = standardise([s, onehot(a)]) with the expert's weighted mean and std;
 * GMMIL: σ₁, σ₂ by the median heuristic, c = f / MMD, reward −c shifted by its batch
   extreme (≥ 0 on cartpole, which ends on failure; ≤ 0 on acrobot, which ends on success);
-* GAIL: logits of the discriminator MLP evaluated in NumPy, reward softplus(ℓ) / log D,
-  the balanced loss on N resampled expert rows;
-* FEM / GTAL: φ = [x, (0.01x)², 1], w from μ_E − μ_π, a running extreme as the shift.
+* GAIL, as released (``TransitionClassifier``, ``nn.Standardizer``): running input
+  moments, one logit per action, the entropy-regularised loss, D = ½ at first; and the
+  old options (one-hot input, fixed statistics): reward softplus(ℓ) / log D, the
+  balanced loss on N resampled expert rows;
+* FEM / GTAL, as released (``LinearReward`` driven by ``ImitationOptimizer.step``):
+  action-blocked features, the weights of the previous batch, a bound that starts at 0;
+  and the old additive class.
 
 Behaviour: GMMIL's MMD² falls while the trainer imitates cartpole's shipped expert, and
 GMMIL-IS passes importance weights that are 1 at the first of its five updates and not
@@ -28,10 +32,10 @@ import numpy as np
 import pytest
 
 from gmmil_jax import envs, kernels
-from gmmil_jax.config import GAILConfig, GMMILConfig, preset
+from gmmil_jax.config import GAILConfig, GMMILConfig, LinearConfig, preset
 from gmmil_jax.costs.gail import make_gail
 from gmmil_jax.costs.gmmil import make_gmmil
-from gmmil_jax.costs.linear import make_linear
+from gmmil_jax.costs.linear import linear_features, make_linear
 from gmmil_jax.data import ExpertData
 from gmmil_jax.experts import expert_data_for
 from gmmil_jax.rollout import Transition
@@ -141,6 +145,15 @@ def median_pairs(a, b=None):
     return np.median(np.sum((a[:, None] - b[None]) ** 2, -1))
 
 
+def authors_sigma2(y):
+    """σ₂ as the GMMIL authors' ``_get_median_bandwidth``: the median of the whole M × M
+    matrix YY + YYᵀ − 2 Y Yᵀ, its M zeros on the diagonal included."""
+    yy = np.sum(y * y, axis=1)
+    d = yy[:, None] + yy[None, :] - 2 * y @ y.T
+    np.fill_diagonal(d, 0.0)
+    return np.median(d.reshape(-1))
+
+
 # ----------------------------------------------------------------------------- GMMIL
 
 
@@ -166,7 +179,11 @@ def test_gmmil_init_sets_median_heuristic_bandwidths(gmmil):
     state = init(KEY, expert, first)
     y, x0 = np_features(CARTPOLE, e_obs, e_act, first.obs, first.action)
     assert rel_err(state.bandwidths[0], median_pairs(y, x0)) <= RTOL  # σ₁: expert vs first batch
-    assert rel_err(state.bandwidths[1], median_pairs(y)) <= RTOL  # σ₂: within the expert set
+    # σ₂: within the expert set, all M² ordered pairs with the zero self-distances (authors)
+    assert rel_err(state.bandwidths[1], authors_sigma2(y)) <= RTOL
+    assert authors_sigma2(y) < median_pairs(y)  # the zeros pull it down: the option matters
+    distinct = jax.jit(make_gmmil(CARTPOLE, GMMILConfig(sigma2_pairs="distinct")).init)
+    assert rel_err(distinct(KEY, expert, first).bandwidths[1], median_pairs(y)) <= RTOL
     real = np.asarray(expert.weights) > 0
     assert rel_err(np.asarray(state.expert_x)[real], y) <= RTOL
     bw = np.asarray(state.bandwidths, np.float64)
@@ -333,8 +350,8 @@ def test_gmmil_is_weights_are_one_at_the_first_update_only():
 # ----------------------------------------------------------------------------- GAIL
 
 
-def np_logits(params, x):
-    """The discriminator MLP (tanh hidden layers, linear output) in float64 NumPy."""
+def np_mlp(params, x):
+    """The discriminator MLP (tanh hidden layers, linear output) in float64 NumPy: ``[N, out]``."""
     layers = params["params"]
     names = sorted(layers, key=lambda s: int(s.split("_")[1]))
     h = np.asarray(x, np.float64)
@@ -343,49 +360,149 @@ def np_logits(params, x):
         h = h @ kernel + bias
         if i < len(names) - 1:
             h = np.tanh(h)
-    return h[:, 0]
+    return h
+
+
+def np_logits(params, x):
+    return np_mlp(params, x)[:, 0]
 
 
 def softplus(a):
     return np.logaddexp(0.0, a)
 
 
-GAIL_CFG = GAILConfig(lr=0.01, hidden=(32, 32))
+class NpStandardizer:
+    """GAIL's released ``nn.Standardizer``: count, mean and mean square merged by
+    a = count / (count + n); std = sqrt(max(meansq − mean², 0)); (x − mean) / (std + 1e-6)."""
+
+    def __init__(self, dim):
+        self.count, self.mean, self.meansq = 0.0, np.zeros(dim), np.ones(dim)
+
+    def update(self, x):
+        x = np.asarray(x, np.float64)
+        a = self.count / (self.count + len(x))
+        self.mean = a * self.mean + (1 - a) * x.mean(0)
+        self.meansq = a * self.meansq + (1 - a) * (x**2).mean(0)
+        self.count += len(x)
+
+    def standardize(self, x):
+        std = np.sqrt(np.maximum(self.meansq - self.mean**2, 0.0))
+        return (np.asarray(x, np.float64) - self.mean) / (std + 1e-6)
+
+
+def np_bernoulli_entropy(ell):
+    p = 1 / (1 + np.exp(-ell))
+    return -(p * np.log(p) + (1 - p) * np.log(1 - p))
+
+
+def np_released_gail_loss(scores_pi, scores_ex, ent_reg):
+    """``TransitionClassifier``'s loss: Σ (CE(score, label) − β·H(score))·weight with
+    labels 0 (policy) / 1 (expert) and weights 1/B on each side; ours is half of it."""
+    ce_pi = softplus(scores_pi)  # −log(1 − σ(s)), label 0
+    ce_ex = softplus(-scores_ex)  # −log σ(s), label 1
+    return np.mean(ce_pi - ent_reg * np_bernoulli_entropy(scores_pi)) + np.mean(
+        ce_ex - ent_reg * np_bernoulli_entropy(scores_ex)
+    )
+
+
+GAIL_CFG = GAILConfig(lr=0.01, hidden=(32, 32))  # the released defaults, a smaller net
+GAIL_OURS = dataclasses.replace(  # this package's discriminator before issue 15
+    GAIL_CFG, entropy_reg=0.0, input_norm="fixed", zero_init_output=False, discrete_head="one-hot"
+)
 
 
 @pytest.fixture(scope="module")
 def gail():
-    """Jitted GAIL for cartpole, and acrobot's init and reward (its update is the same code)."""
-    cartpole, acrobot = make_gail(CARTPOLE, GAIL_CFG), make_gail(ACROBOT, GAIL_CFG)
-    return dict(
-        cartpole=jitted(cartpole), acrobot=(jax.jit(acrobot.init), jax.jit(acrobot.reward), None)
+    """Jitted GAIL for cartpole and acrobot, released defaults and the old options."""
+    return {
+        (spec.name, kind): jitted(make_gail(spec, cfg))
+        for spec in (CARTPOLE, ACROBOT)
+        for kind, cfg in (("released", GAIL_CFG), ("ours", GAIL_OURS))
+    }
+
+
+def one_pair_expert(spec, obs, action, pad=26):
+    """One real expert pair (every resampled row is that pair) and padding rows."""
+    rng = np.random.default_rng(3)
+    all_obs = np.concatenate([np.asarray(obs)[None], rng.normal(size=(pad, spec.obs_dim)) * 50])
+    return ExpertData(
+        obs=jnp.asarray(all_obs, jnp.float32),
+        actions=jnp.asarray([action] + [1] * pad, jnp.int32),
+        weights=jnp.asarray([1.0] + [0.0] * pad, jnp.float32),
     )
 
 
-def test_gail_discriminator_loss_falls_and_accuracy_rises(gail):
-    init, _, update = gail["cartpole"]
-    expert, _, _ = random_expert(CARTPOLE, 20)
-    batch = random_batch(CARTPOLE, 21, shift=1.0)  # separable from the expert's N(0, 1)
-    state = init(KEY, expert, batch)
-    losses, accs = [], []
-    for _ in range(30):
+@pytest.mark.parametrize("spec", [CARTPOLE, ACROBOT], ids=lambda s: s.name)
+def test_gail_released_discriminator_matches_numpy(gail, spec):
+    """Released GAIL on discrete actions: D = ½ at first (zero output layer), running input
+    moments from the expert data plus every update's policy batch and expert sample,
+    one logit per action on the standardised observation, the entropy-regularised loss."""
+    init, reward, update = gail[(spec.name, "released")]
+    rng = np.random.default_rng(70)
+    # the expert's (real) rows are copies of one pair, so the resampled rows are known
+    e_obs = rng.normal(size=spec.obs_dim)
+    expert = one_pair_expert(spec, e_obs, 1)
+    state = init(KEY, expert, random_batch(spec, 71))
+    r0, _ = reward(state, random_batch(spec, 72))
+    ref0 = np.log(2.0) if spec.ends_on == "failure" else -np.log(2.0)
+    np.testing.assert_allclose(np.asarray(r0), ref0, rtol=1e-6)  # softplus(0) / log σ(0)
+
+    norm = NpStandardizer(spec.obs_dim)
+    norm.update(e_obs[None])  # pre-standardised with the expert data (released 'expertdata')
+    for seed in (73, 74):
+        batch = random_batch(spec, seed, shift=0.7)
+        obs = np.asarray(batch.obs, np.float64).reshape(-1, spec.obs_dim)
+        act = np.asarray(batch.action).reshape(-1)
+        n = len(obs)
+        params_before = state.params
         state, m = update(state, batch)
-        losses.append(float(m["disc_loss"]))
-        accs.append(float(m["disc_accuracy"]))
-    assert abs(losses[0] - np.log(2)) < 0.1  # starts near chance
-    assert np.mean(losses[-5:]) < np.mean(losses[:3]) - 0.1, losses
-    assert np.mean(accs[-5:]) > np.mean(accs[:3]), accs
-    assert np.mean(accs[-5:]) > 0.8, accs
+        norm.update(np.concatenate([obs, np.repeat(e_obs[None], n, 0)]))  # before the steps
+        x, y = norm.standardize(obs), norm.standardize(np.repeat(e_obs[None], n, 0))
+        s_pi = np_mlp(params_before, x)[np.arange(n), act]  # the taken action's logit
+        s_ex = np_mlp(params_before, y)[:, 1]
+        loss = np_released_gail_loss(s_pi, s_ex, 1e-3)
+        assert abs(float(m["disc_loss"]) - 0.5 * loss) <= 1e-5 * max(1.0, abs(loss))
+        r, _ = reward(state, batch)
+        ell = np_mlp(state.params, x)[np.arange(n), act]
+        ref = softplus(ell) if spec.ends_on == "failure" else -softplus(-ell)
+        assert rel_err(np.asarray(r).reshape(-1), ref) <= RTOL
 
 
-def test_gail_reward_is_softplus_logit_or_log_d(gail):
+def test_gail_entropy_regulariser_changes_the_loss_by_its_weight(gail):
+    """The regulariser enters as −β·mean H on both sides (β = 1e-3 by default)."""
+    init, _, update = gail[("cartpole", "released")]
+    expert = one_pair_expert(CARTPOLE, np.zeros(4), 0)
+    batch = random_batch(CARTPOLE, 80)
+    state = init(KEY, expert, batch)
+    _, m = update(state, batch)  # logits are 0 at first: H = log 2 on both sides
+    assert abs(float(m["disc_loss"]) - 0.5 * (2 * np.log(2) - 1e-3 * 2 * np.log(2))) < 1e-6
+
+
+def test_gail_discriminator_loss_falls_and_accuracy_rises(gail):
+    for kind in ("released", "ours"):
+        init, _, update = gail[("cartpole", kind)]
+        expert, _, _ = random_expert(CARTPOLE, 20)
+        batch = random_batch(CARTPOLE, 21, shift=1.0)  # separable from the expert's N(0, 1)
+        state = init(KEY, expert, batch)
+        losses, accs = [], []
+        for _ in range(30):
+            state, m = update(state, batch)
+            losses.append(float(m["disc_loss"]))
+            accs.append(float(m["disc_accuracy"]))
+        assert abs(losses[0] - np.log(2)) < 0.1  # starts near chance
+        assert np.mean(losses[-5:]) < np.mean(losses[:3]) - 0.1, (kind, losses)
+        assert np.mean(accs[-5:]) > np.mean(accs[:3]), (kind, accs)
+        assert np.mean(accs[-5:]) > 0.8, (kind, accs)
+
+
+def test_gail_one_hot_option_reward_is_softplus_logit_or_log_d(gail):
+    """The old discriminator (``discrete_head='one-hot'``, fixed statistics) stays available."""
     for spec in (CARTPOLE, ACROBOT):
-        init, reward, update = gail[spec.name]
+        init, reward, update = gail[(spec.name, "ours")]
         expert, e_obs, e_act = random_expert(spec, 30)
         batch = random_batch(spec, 31)
         state = init(KEY, expert, batch)
-        if update is not None:
-            state, _ = update(state, batch)  # off the initial parameters too
+        state, _ = update(state, batch)  # off the initial parameters too
         r, _ = reward(state, batch)
         assert r.shape == (T, B)
         r = np.asarray(r).reshape(-1)
@@ -404,8 +521,9 @@ def test_gail_resamples_as_many_expert_rows_as_policy_rows(gail):
     then ½ (f s_A + (1 − f) s_B), s = softplus(−ℓ): solving the logged loss for the share f
     of A must give a multiple of 1/N (N = 30 rows drawn, as many as the policy batch; M = 27
     rows or the 2 real ones would give other fractions), never a padding row, and f ≈ ½ on
-    average (the two real rows weigh the same)."""
-    init, _, update = gail["cartpole"]
+    average (the two real rows weigh the same). (The old options: fixed statistics, no
+    entropy term, so that the loss is linear in f.)"""
+    init, _, update = gail[("cartpole", "ours")]
     obs = np.array([[2.0, 1.0, -1.0, 0.5], [-2.0, -1.0, 1.0, -0.5]])
     garbage = np.full((25, 4), 77.0)  # 27 rows in all, as elsewhere
     expert = ExpertData(
@@ -434,67 +552,141 @@ def test_gail_resamples_as_many_expert_rows_as_policy_rows(gail):
 # ----------------------------------------------------------------------------- FEM and GTAL
 
 
-def np_linear_phi(spec, mean, std, obs, act, doubled):
+class NpLinearReward:
+    """GAIL's released ``LinearReward`` for discrete actions (no time features), in float64
+    NumPy, written from its definition: observations standardised with the expert's
+    statistics; features [x, (0.01 x)²] in the block of the taken action, then one
+    constant column; the simplex class doubled to [φ, −φ]; ``fit`` sets w = (μ_E − μ_π) /
+    (‖·‖ + 1e-8) or w_idx = argmin(μ_π − μ_E); ``compute_reward`` is φ·w / F minus a
+    running bound that starts at 0 (max for tasks cut off on success, min otherwise)."""
+
+    def __init__(self, mean, std, n_actions, e_obs, e_act, simplex, favor_zero, w0):
+        self.mean, self.std, self.n_actions = mean, std, n_actions
+        self.simplex, self.favor_zero = simplex, favor_zero
+        self.expert_feat = self.featurize(e_obs, e_act).mean(0)
+        self.w = np.asarray(w0, np.float64)  # the random start, taken from the learner
+        self.bound = 0.0
+
+    def featurize(self, obs, act):
+        x = (np.asarray(obs, np.float64).reshape(len(act), -1) - self.mean) / self.std
+        f = np.concatenate([x, (0.01 * x) ** 2], axis=1)
+        k = f.shape[1]
+        blocked = np.zeros((len(x), k * self.n_actions))
+        for a in range(self.n_actions):
+            rows = np.flatnonzero(act == a)
+            blocked[rows, a * k : (a + 1) * k] = f[rows]
+        feat = np.concatenate([blocked, np.ones((len(x), 1))], axis=1)
+        return np.concatenate([feat, -feat], axis=1) if self.simplex else feat
+
+    def fit(self, obs, act):
+        curr = self.featurize(obs, act).mean(0)
+        if self.simplex:
+            self.w = np.eye(len(curr))[np.argmin(curr - self.expert_feat)]
+        else:
+            self.w = (self.expert_feat - curr) / (np.linalg.norm(self.expert_feat - curr) + 1e-8)
+
+    def compute_reward(self, obs, act):
+        feat = self.featurize(obs, act)
+        r = feat @ self.w / feat.shape[1]
+        if self.favor_zero:
+            self.bound = max(self.bound, r.max())
+        else:
+            self.bound = min(self.bound, r.min())
+        return r - self.bound
+
+
+def np_obs_stats(obs):
+    mean, std = obs.mean(0), obs.std(0)
+    return mean, np.where(std < 1e-3, 1.0, std)
+
+
+def np_additive_phi(spec, mean, std, obs, act, doubled):
+    """The old additive class: φ = [x, (0.01x)², 1] of x = standardise([s, onehot(a)])."""
     x = (np_raw(spec, obs, act) - mean) / std
     phi = np.concatenate([x, (0.01 * x) ** 2, np.ones((len(x), 1))], axis=1)
     return np.concatenate([phi, -phi], axis=1) if doubled else phi
 
 
-def np_linear_raw_reward(spec, e_obs, e_act, batch, kind):
-    doubled = kind == "gtal"
-    mean, std = np_stats(np_raw(spec, e_obs, e_act))
-    mu_e = np_linear_phi(spec, mean, std, e_obs, e_act, doubled).mean(0)
-    phi = np_linear_phi(spec, mean, std, batch.obs, batch.action, doubled)
-    gap = mu_e - phi.mean(0)
-    if doubled:
-        return phi[:, np.argmax(gap)], gap
-    return phi @ (gap / np.linalg.norm(gap)), gap
-
-
 @functools.cache
-def linear_learner(spec, kind):
-    return jitted(make_linear(spec, kind))
+def linear_learner(spec, kind, features="blocked"):
+    return jitted(make_linear(spec, kind, LinearConfig(features=features)))
+
+
+@pytest.mark.parametrize("kind", ["fem", "gtal"])
+def test_linear_features_are_action_blocked(kind):
+    """φ(s, a) holds [x, (0.01x)²] in block a, zeros in the other blocks, then 1."""
+    spec = ACROBOT  # 3 actions
+    expert, e_obs, e_act = random_expert(spec, 55, interleave=True)
+    batch = random_batch(spec, 56, shift=0.4)
+    state = linear_learner(spec, kind)[0](KEY, expert, batch)
+    mean, std = np_obs_stats(e_obs)
+    ref = NpLinearReward(mean, std, 3, e_obs, e_act, kind == "gtal", True, state.weights)
+    act = np.asarray(batch.action).reshape(-1)
+    phi = linear_features(
+        spec, state.feature_stats, batch.obs, batch.action, kind == "gtal", "blocked"
+    )
+    assert phi.shape == (T * B, (2 * spec.obs_dim * 3 + 1) * (2 if kind == "gtal" else 1))
+    assert rel_err(phi, ref.featurize(batch.obs, act)) <= RTOL
+    assert rel_err(state.expert_mean, ref.expert_feat) <= RTOL
+    # same state, other action: the block moves, so the reward can depend on (s, a) jointly
+    other = (act + 1) % 3
+    phi2 = linear_features(spec, state.feature_stats, batch.obs, jnp.asarray(other), False)
+    assert rel_err(phi2, ref.featurize(batch.obs, other)[:, : phi2.shape[1]]) <= RTOL
 
 
 @pytest.mark.parametrize("kind", ["fem", "gtal"])
 @pytest.mark.parametrize("spec", [CARTPOLE, ACROBOT], ids=lambda s: s.name)
-def test_linear_reward_matches_numpy_with_running_shift(kind, spec):
+def test_linear_reward_uses_the_weights_of_the_previous_batch(kind, spec):
+    """Against the released ``LinearReward`` driven as ``ImitationOptimizer.step`` drives it:
+    compute_reward(batch i) with the weights fitted on batch i − 1 (random at first), then
+    fit(batch i), then compute_reward(batch i) again (the value fit) — the bound takes in
+    both. Our learner: reward(state, batch i), then update(state, batch i)."""
     init, reward, update = linear_learner(spec, kind)
     expert, e_obs, e_act = random_expert(spec, 50, interleave=True)
-    b1, b2 = random_batch(spec, 51, shift=0.8), random_batch(spec, 52, shift=-0.3, scale=2.0)
-    state = init(KEY, expert, b1)
-    failure = spec.ends_on == "failure"
-    extreme = np.min if failure else np.max
+    batches = [
+        random_batch(spec, 51, shift=0.8),
+        random_batch(spec, 52, shift=-0.3, scale=2.0),
+        random_batch(spec, 53, shift=0.1, scale=0.7),
+    ]
+    state = init(KEY, expert, batches[0])
+    w0 = np.asarray(state.weights, np.float64)
+    if kind == "gtal":  # a random coordinate at first
+        assert w0.sum() == 1.0 and np.count_nonzero(w0) == 1
+    else:  # a random unit vector
+        assert abs(np.linalg.norm(w0) - 1.0) < 1e-5
+    mean, std = np_obs_stats(e_obs)
+    favor_zero = spec.ends_on == "success"
+    ref = NpLinearReward(mean, std, spec.action_dim, e_obs, e_act, kind == "gtal", favor_zero, w0)
+    assert float(state.shift) == 0.0  # the released bound starts at 0, not at ±inf
+    for batch in batches:
+        act = np.asarray(batch.action).reshape(-1)
+        r, _ = reward(state, batch)
+        r_ref = ref.compute_reward(batch.obs, act)
+        scale = np.abs(r_ref).max()
+        np.testing.assert_allclose(np.asarray(r).reshape(-1), r_ref, atol=1e-5 * scale)
+        assert (np.asarray(r) <= 0).all() if favor_zero else (np.asarray(r) >= 0).all()
+        state, _ = update(state, batch)
+        ref.fit(batch.obs, act)
+        ref.compute_reward(batch.obs, act)  # the value fit's call
+        np.testing.assert_allclose(state.weights, ref.w, atol=1e-5)
+        assert abs(float(state.shift) - ref.bound) <= 1e-5 * max(scale, abs(ref.bound))
 
-    r1_raw, gap1 = np_linear_raw_reward(spec, e_obs, e_act, b1, kind)
-    r1, m1 = reward(state, b1)
-    # the running extreme starts at ±inf, so the first batch is shifted by its own extreme
-    assert rel_err(np.asarray(r1).reshape(-1), r1_raw - extreme(r1_raw)) <= RTOL
-    assert rel_err(m1["feature_gap"], np.linalg.norm(gap1)) <= RTOL
-    state, _ = update(state, b1)
-    assert rel_err(state.shift, extreme(r1_raw)) <= RTOL
 
-    r2_raw, _ = np_linear_raw_reward(spec, e_obs, e_act, b2, kind)
-    r2, _ = reward(state, b2)
-    shift = extreme([extreme(r1_raw), extreme(r2_raw)])
-    scale = np.abs(r2_raw).max()
-    np.testing.assert_allclose(np.asarray(r2).reshape(-1), r2_raw - shift, atol=RTOL * scale)
-    # the sign constraint (up to the ulp of recomputing r for the extreme, see GMMIL's test)
-    for r in (np.asarray(r1), np.asarray(r2)):
-        assert (r >= -1e-6 * scale).all() if failure else (r <= 1e-6 * scale).all()
-
-
-def test_gtal_puts_all_weight_on_the_largest_gap_coordinate():
-    init, reward, _ = linear_learner(CARTPOLE, "gtal")
+def test_linear_additive_option_keeps_the_old_class():
+    """``features='additive'``: φ = [x, (0.01x)², 1] of standardise([s, onehot(a)])."""
+    init, reward, update = linear_learner(CARTPOLE, "fem", "additive")
     expert, e_obs, e_act = random_expert(CARTPOLE, 60)
-    batch = random_batch(CARTPOLE, 61, shift=1.5)
-    state = init(KEY, expert, batch)
-    assert state.expert_mean.shape == (2 * (2 * 6 + 1),)  # [φ, −φ], φ = [x, (0.01x)², 1]
-    r, _ = reward(state, batch)
-    _, gap = np_linear_raw_reward(CARTPOLE, e_obs, e_act, batch, "gtal")
-    i = int(np.argmax(gap))
+    b1, b2 = random_batch(CARTPOLE, 61, shift=1.5), random_batch(CARTPOLE, 62)
+    state = init(KEY, expert, b1)
     mean, std = np_stats(np_raw(CARTPOLE, e_obs, e_act))
-    coord = np_linear_phi(CARTPOLE, mean, std, batch.obs, batch.action, True)[:, i]
-    # r is that one coordinate, shifted: differences between pairs are those of φ̃_{i*}
-    d = np.asarray(r).reshape(-1) - coord
-    assert np.ptp(d) < 1e-4 * np.abs(coord).max()
+    mu_e = np_additive_phi(CARTPOLE, mean, std, e_obs, e_act, False).mean(0)
+    assert rel_err(state.expert_mean, mu_e) <= RTOL
+    state, _ = update(state, b1)
+    gap = mu_e - np_additive_phi(CARTPOLE, mean, std, b1.obs, b1.action, False).mean(0)
+    assert rel_err(state.weights, gap / np.linalg.norm(gap)) <= RTOL
+    r, _ = reward(state, b2)
+    phi2 = np_additive_phi(CARTPOLE, mean, std, b2.obs, b2.action, False)
+    raw = phi2 @ (gap / np.linalg.norm(gap)) / phi2.shape[1]
+    # shifted by the running bound, so differences between pairs are those of φ·w / F
+    d = np.asarray(r).reshape(-1) - raw
+    assert np.ptp(d) < 1e-4 * np.abs(raw).max()

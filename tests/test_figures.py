@@ -386,7 +386,7 @@ def test_reads_what_the_real_sweep_writes(tmp_path):
     """A real sweep.py run (GMMIL on cartpole, 2 iterations) goes through figures.py."""
     sweep = [sys.executable, str(ROOT / "experiments" / "sweep.py"), "--task", "cartpole"]
     args = ["--algos", "gmmil", "--sizes", "1", "2", "--seeds", "1", "--iterations", "2"]
-    args += ["--chunk-size", "1", "--out", str(tmp_path / "r")]
+    args += ["--chunk-size", "1", "--out", str(tmp_path / "r"), "--allow-dirty"]
     done = subprocess.run([*sweep, *args], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
     path = tmp_path / "r" / "cartpole.json"
@@ -396,7 +396,8 @@ def test_reads_what_the_real_sweep_writes(tmp_path):
     last = figures.curve_points(chosen, 2)["mean"][-1]
     np.testing.assert_allclose(last, raw["table"]["2"]["mean"], rtol=1e-6)
     lines = lines_by_gid(figures.make_fig1(selected).axes[0])
-    np.testing.assert_allclose(
-        lines["ours:gmmil"].get_ydata(), [raw["table"][n]["mean"] for n in ("1", "2")]
+    np.testing.assert_allclose(  # Fig. 1 shows the mode's evaluation (beside published)
+        lines["ours:gmmil"].get_ydata(),
+        [raw["table_deterministic"][n]["mean"] for n in ("1", "2")],
     )
     assert figures.main([str(tmp_path / "r"), "--out", str(tmp_path / "f")]) == 0

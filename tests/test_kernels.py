@@ -36,7 +36,9 @@ BW = np.array([0.8, 3.0])  # two bandwidths, of the order of the squared distanc
 kernel_sums = jax.jit(kernels.kernel_sums, static_argnames=("block_size", "precision"))
 witness = jax.jit(kernels.witness, static_argnames=("block_size", "mesh", "precision"))
 mmd2 = jax.jit(kernels.mmd2, static_argnames=("unbiased", "block_size", "mesh", "precision"))
-median_sq_distance = jax.jit(kernels.median_sq_distance, static_argnames=("max_samples",))
+median_sq_distance = jax.jit(
+    kernels.median_sq_distance, static_argnames=("max_samples", "pairs")
+)
 
 
 def rel_err(got, ref) -> float:
@@ -277,6 +279,30 @@ def test_median_sq_distance_leaves_out_rows_of_weight_zero(data):
     perm = rng.permutation(len(xg))
     got = median_sq_distance(f32(xg[perm]), x_weights=f32(wx[perm]))
     assert rel_err(got, np_median_pairs(x)) <= RTOL
+
+
+def authors_median(x):
+    """The GMMIL authors' σ₂: np.median of the whole M × M matrix XX + XXᵀ − 2XXᵀ, its
+    zero diagonal included (``MMDReward._get_median_bandwidth``)."""
+    xx = np.sum(x * x, axis=1)
+    d = xx[:, None] + xx[None, :] - 2 * x @ x.T
+    np.fill_diagonal(d, 0.0)
+    return np.median(d.reshape(-1))
+
+
+def test_median_over_all_ordered_pairs_includes_the_zero_self_distances():
+    """``pairs='all'`` follows the authors: for a small set (cartpole, one trajectory: 20
+    pairs) the M zeros move the median down; ``'distinct'`` keeps i < j only."""
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=(20, 5))
+    ref = authors_median(x)
+    assert ref < np_median_pairs(x) * 0.99  # the zeros matter at M = 20
+    assert rel_err(median_sq_distance(f32(x), pairs="all"), ref) <= RTOL
+    assert rel_err(median_sq_distance(f32(x), pairs="distinct"), np_median_pairs(x)) <= RTOL
+    # padding rows stay out of both
+    xg = np.concatenate([x, rng.normal(size=(6, 5)) * 100.0])
+    w = np.concatenate([np.ones(20), np.zeros(6)])
+    assert rel_err(median_sq_distance(f32(xg), x_weights=f32(w), pairs="all"), ref) <= RTOL
 
 
 def test_median_sq_distance_subsampled_is_a_reasonable_estimate():

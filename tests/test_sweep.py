@@ -2,12 +2,14 @@
 
 import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from gmmil_jax import runs
 from gmmil_jax.config import preset
 
 _SPEC = importlib.util.spec_from_file_location(
@@ -41,13 +43,16 @@ def test_plateau_needs_every_run_flat_over_the_window():
     assert not sweep.plateaued(flat, 0, 1.0)
 
 
-def _run(monkeypatch, out, *extra):
+def _run(monkeypatch, out, *extra, commit_state="clean"):
     argv = [
         "sweep.py", "--task", "cartpole", "--algos", "gmmil", "--sizes", "1", "4",
         "--seeds", "1", "--iterations", "4", "--chunk-size", "2", "--out", str(out),
         "--config", "num_envs=8", "rollout_length=25", "eval_episodes=4", *extra,
     ]  # fmt: skip
     monkeypatch.setattr(sys, "argv", argv)
+    # the working tree the tests run in is rarely clean: say which state to see
+    info = {**runs.environment_info(), "commit_state": commit_state}
+    monkeypatch.setattr(sweep, "environment_info", lambda: info)
     sweep.main()
     return json.loads((out / "cartpole.json").read_text())
 
@@ -74,3 +79,44 @@ def test_a_cut_sweep_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
     # a finished algorithm is not run again
     monkeypatch.setattr(sweep, "sweep_trpo", lambda *a, **k: pytest.fail("ran again"))
     _run(monkeypatch, tmp_path / "cut", "--checkpoint-dir", str(ckpt))
+
+
+def test_a_sweep_records_both_evaluations_and_its_commit(tmp_path, monkeypatch):
+    entry = _run(monkeypatch, tmp_path / "both")["algorithms"]["gmmil"]
+    assert entry["commit_state"] == "clean" and entry["commit"]
+    for run in entry["runs"]:
+        assert np.isfinite(run["eval_return_deterministic"])
+        assert np.isfinite(run["normalized_deterministic"])
+    assert set(entry["table_deterministic"]) == set(entry["table"]) == {"1", "4"}
+    assert np.shape(entry["eval_curve_deterministic"]) == np.shape(entry["eval_curve"])
+
+
+def test_a_dirty_tree_is_refused_without_allow_dirty(tmp_path, monkeypatch):
+    with pytest.raises(SystemExit, match="allow-dirty"):
+        _run(monkeypatch, tmp_path / "refused", commit_state="dirty")
+    assert not (tmp_path / "refused" / "cartpole.json").exists()
+    entry = _run(monkeypatch, tmp_path / "allowed", "--allow-dirty", commit_state="dirty")
+    assert entry["algorithms"]["gmmil"]["commit_state"] == "dirty"
+    assert entry["environment"]["commit_state"] == "dirty"
+
+
+def test_commit_state_follows_changes_to_code_paths(tmp_path):
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    git("config", "user.email", "t@t")
+    git("config", "user.name", "t")
+    (tmp_path / "gmmil_jax").mkdir()
+    (tmp_path / "gmmil_jax" / "a.py").write_text("x = 1\n")
+    (tmp_path / "RESULTS.md").write_text("notes\n")
+    git("add", ".")
+    git("commit", "-q", "-m", "init")
+    assert runs.commit_state(tmp_path) == "clean"
+    (tmp_path / "RESULTS.md").write_text("edited notes\n")  # not code: still clean
+    assert runs.commit_state(tmp_path) == "clean"
+    (tmp_path / "gmmil_jax" / "a.py").write_text("x = 2\n")
+    assert runs.commit_state(tmp_path) == "dirty"
+    git("commit", "-q", "-am", "two")
+    (tmp_path / "gmmil_jax" / "new.py").write_text("")  # an untracked module counts too
+    assert runs.commit_state(tmp_path) == "dirty"

@@ -295,4 +295,5 @@ def test_evaluation_records_the_mode_and_samples(tmp_path):
     sampled, mode = trainer.evaluate_modes(result.state, keys)
     det = Trainer(dataclasses.replace(config, eval_deterministic=True)).evaluate(result.state, keys)
     np.testing.assert_array_equal(np.asarray(mode), np.asarray(det))
-    np.testing.assert_array_equal(np.asarray(sampled), np.asarray(trainer.evaluate(result.state, keys)))
+    sampled_only = trainer.evaluate(result.state, keys)
+    np.testing.assert_array_equal(np.asarray(sampled), np.asarray(sampled_only))

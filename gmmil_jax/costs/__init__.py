@@ -43,7 +43,7 @@ def from_config(config: Any, mesh: Any = None) -> CostLearner:
     if config.algo in ("fem", "gtal"):
         from gmmil_jax.costs.linear import make_linear
 
-        return make_linear(spec, config.algo)
+        return make_linear(spec, config.algo, config.linear)
     if config.shaping is not None:
         from gmmil_jax.envs.classic import POTENTIALS
 

@@ -10,8 +10,10 @@ where w_i = 1 for plain GMMIL and w_i = π_θ(a_i|s_i)/π_0(a_i|s_i) for the k-t
 TRPO updates on one batch (the paper's c*: its extra term (1/N)Σ(w_i − 1)k(x_i, z) folded
 into the first sum; its norm is the reweighted MMD). The kernel is the sum of two
 Gaussians with bandwidths σ₁ = median ‖y − x⁰‖² (expert vs the *initial* policy's batch)
-and σ₂ = median ‖y − y'‖² (within the expert set). The reward is −c, shifted by its batch
-extreme to be ≥ 0 on tasks that end on failure and ≤ 0 on tasks that end on success.
+and σ₂ = median ‖y − y'‖² (within the expert set; by default over all M² ordered pairs,
+the zero self-distances included, as the authors' code does: ``sigma2_pairs``). The
+reward is −c, shifted by its batch extreme to be ≥ 0 on tasks that end on failure and
+≤ 0 on tasks that end on success.
 
 The authors' code also appends a constant 1 to x and divides by the dimension; both leave
 the median-heuristic kernel unchanged (a constant feature adds nothing to distances, and
@@ -71,7 +73,8 @@ def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
             y, x0, k_med1, config.median_samples, x_weights=expert.weights
         )
         sigma2 = kernels.median_sq_distance(
-            y, None, k_med2, config.median_samples, x_weights=expert.weights
+            y, None, k_med2, config.median_samples, x_weights=expert.weights,
+            pairs=config.sigma2_pairs,
         )
         bw = jnp.stack([sigma1, sigma2])
         if config.bandwidths:  # fixed by the user instead of the median heuristic
