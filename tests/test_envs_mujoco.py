@@ -48,6 +48,7 @@ termination threshold (skipped; they must be rare).
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import gymnasium as gym
@@ -346,7 +347,8 @@ def test_spec_and_model(name, tasks):
     t = tasks(name)
     env, genv = t.env, t.genv
     cls = MUJOCO_TASKS[name]
-    assert env.spec == cls.spec  # the class-level spec states the model's bounds
+    # the class-level spec states the model's bounds (the backend is the instance's choice)
+    assert env.spec == dataclasses.replace(cls.spec, backend="mjx")
     assert env.spec.version == "v4" and not env.spec.discrete
     assert env.spec.max_episode_steps == (50 if name == "reacher" else 1000)
     expected_end = "never" if name in ("reacher", "halfcheetah") else "failure"
@@ -359,7 +361,7 @@ def test_spec_and_model(name, tasks):
     assert env.frame_skip == genv.frame_skip and env.dt == pytest.approx(genv.dt)
     assert env.backend == "mjx"
     assert env.mj_model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
-    assert envs.spec(name) == env.spec
+    assert envs.spec(name, backend="mjx") == env.spec
 
 
 # ---------------------------------------------------------------------------- one step
