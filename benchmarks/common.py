@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -11,6 +13,16 @@ import numpy as np
 
 from gmmil_jax import envs, experts
 from gmmil_jax.data import ExpertData
+
+
+def script_parser(doc: str) -> argparse.ArgumentParser:
+    """A benchmark script's parser: its docstring as the help text, and ``--out``, the
+    folder its JSON result goes to (``write_result``)."""
+    p = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--out", default="benchmarks/results", help="output folder")
+    return p
 
 
 def best_time(fn: Callable, *args: Any, repeats: int = 3) -> float:
@@ -37,6 +49,17 @@ def result_path(out: str | Path, stem: str, info: dict[str, Any]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     device = info["device"].replace(":", "-").replace(" ", "_")
     return out / f"{stem}-{device}.json"
+
+
+def write_result(
+    out: str | Path, stem: str, info: dict[str, Any], args: Any, **fields: Any
+) -> Path:
+    """``result_path(out, stem, info)`` holding the environment, the script's arguments and
+    ``fields`` (indented JSON); prints its path."""
+    path = result_path(out, stem, info)
+    path.write_text(json.dumps(dict(environment=info, args=vars(args), **fields), indent=2))
+    print(f"wrote {path}")
+    return path
 
 
 def expert_of_size(task: str, m: int, runs: int) -> tuple[ExpertData, str]:

@@ -33,7 +33,6 @@ GPU. One JSON per device under ``--out`` (``physics-drift-<device>.json``).
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures
 import json
 import time
@@ -41,7 +40,7 @@ from typing import Any
 
 import jax
 import numpy as np
-from common import result_path
+from common import result_path, script_parser
 
 from gmmil_jax import envs
 from gmmil_jax.runs import environment_info
@@ -205,14 +204,11 @@ def physics_settings(task: envs.Env) -> dict[str, Any]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = script_parser(__doc__)
     p.add_argument("--env", nargs="+", default=list(MUJOCO_TASKS), help="tasks")
     p.add_argument("--num-envs", type=int, default=16, help="copies B rolled side by side")
     p.add_argument("--length", type=int, default=100, help="steps T")
     p.add_argument("--seed", type=int, default=0, help="start states and actions")
-    p.add_argument("--out", default="benchmarks/results", help="output folder")
     args = p.parse_args()
     info = environment_info()
     path = result_path(args.out, "physics-drift", info)

@@ -15,12 +15,16 @@ timing depends only on the shapes. The JSON says which was used.
 
 from __future__ import annotations
 
-import argparse
-import json
 
 import jax
 import jax.numpy as jnp
-from common import best_time, compile_timed, expert_of_size, result_path
+from common import (
+    best_time,
+    compile_timed,
+    expert_of_size,
+    script_parser,
+    write_result,
+)
 
 from gmmil_jax import data, envs, experts
 from gmmil_jax.config import preset
@@ -108,15 +112,12 @@ def profile(config, expert, repeats: int) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = script_parser(__doc__)
     p.add_argument("--env", nargs="+", default=["cartpole"])
     p.add_argument("--algo", default="gmmil")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--rollout-length", type=int, default=None)
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
     info = environment_info()
     results = []
@@ -146,9 +147,7 @@ def main() -> None:
             if isinstance(v, dict) and k != "iteration"
         )
         print(f"{task} {args.algo} B={config.batch_size}: iteration {1e3 * it:.1f} ms = {shares}")
-    path = result_path(args.out, f"profile-{args.algo}", info)
-    path.write_text(json.dumps(dict(environment=info, args=vars(args), results=results), indent=2))
-    print(f"wrote {path}")
+    write_result(args.out, f"profile-{args.algo}", info, args, results=results)
 
 
 if __name__ == "__main__":

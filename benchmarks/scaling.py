@@ -41,7 +41,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from common import best_time, compile_timed, expert_of_size, result_path
+from common import best_time, compile_timed, expert_of_size, result_path, script_parser
 
 from gmmil_jax.config import preset
 from gmmil_jax.runs import environment_info
@@ -228,9 +228,7 @@ def sweep_plan(args) -> dict[str, list[tuple[int, int, int]]]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = script_parser(__doc__)
     p.add_argument("--env", default="cartpole", help="task")
     p.add_argument("--algos", nargs="+", default=["gmmil", "gail"])
     p.add_argument("--n", type=int, nargs="+", default=[500, 1000, 2000, 4000], help="sweep (a)")
@@ -242,7 +240,6 @@ def main() -> None:
     p.add_argument("--chunk", type=int, default=2, help="iterations per timed chunk")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best kept)")
     p.add_argument("--compile-threads", type=int, default=2, help="chunks compiled at once")
-    p.add_argument("--out", default="benchmarks/results", help="output folder")
     p.add_argument("--replot", metavar="JSON", help="only redraw the PNG of a result file")
     args = p.parse_args()
     if args.replot:

@@ -12,12 +12,10 @@ depend on the machine.
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import jax
-from common import best_time, result_path
+from common import best_time, script_parser, write_result
 
 from gmmil_jax import envs
 from gmmil_jax.config import preset
@@ -68,15 +66,12 @@ def bench_iteration(task: str, num_envs: int, length: int, chunk: int, repeats: 
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = script_parser(__doc__)
     p.add_argument("--env", nargs="+", default=["cartpole"], help="tasks")
     p.add_argument("--num-envs", type=int, nargs="+", default=[50, 1000], help="batch sizes B")
     p.add_argument("--rollout-length", type=int, default=100, help="steps T per env per iteration")
     p.add_argument("--chunk", type=int, default=5, help="iterations per timed chunk")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best kept)")
-    p.add_argument("--out", default="benchmarks/results", help="output folder")
     args = p.parse_args()
     info = environment_info()
     results = []
@@ -98,9 +93,7 @@ def main() -> None:
                 f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
                 f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)"
             )
-    path = result_path(args.out, "throughput", info)
-    path.write_text(json.dumps(dict(environment=info, args=vars(args), results=results), indent=2))
-    print(f"wrote {path}")
+    write_result(args.out, "throughput", info, args, results=results)
 
 
 if __name__ == "__main__":

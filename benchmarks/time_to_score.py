@@ -13,12 +13,10 @@ same machine (issue: speed), as a ratio.
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import jax
-from common import result_path
+from common import script_parser, write_result
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
@@ -71,9 +69,7 @@ def time_to_target(config, target_return: float, max_iterations: int) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = script_parser(__doc__)
     p.add_argument("--env", default="cartpole")
     p.add_argument("--algos", nargs="+", default=["gmmil", "gail"])
     p.add_argument("--score", type=float, default=None, help="target normalised score")
@@ -84,7 +80,6 @@ def main() -> None:
     p.add_argument("--chunk-size", type=int, default=5)
     p.add_argument("--max-iterations", type=int, default=300)
     p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
     if (args.score is None) == (args.target_return is None):
         p.error("give exactly one of --score and --return")
@@ -118,13 +113,8 @@ def main() -> None:
             flush=True,
         )
     info = environment_info()
-    path = result_path(args.out, f"time-to-score-{args.env}", info)
-    path.write_text(
-        json.dumps(
-            dict(environment=info, args=vars(args), target_return=target, results=results), indent=2
-        )
-    )
-    print(f"wrote {path}")
+    stem = f"time-to-score-{args.env}"
+    write_result(args.out, stem, info, args, target_return=target, results=results)
 
 
 if __name__ == "__main__":

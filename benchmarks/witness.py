@@ -12,13 +12,11 @@ NumPy reference, and the random-Fourier-feature approximation with the exact wit
 
 from __future__ import annotations
 
-import argparse
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from common import best_time, result_path
+from common import best_time, script_parser, write_result
 
 from gmmil_jax import kernels
 from gmmil_jax.runs import environment_info
@@ -43,9 +41,7 @@ def reference_witness(z, x, y, bw):
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    p = script_parser(__doc__)
     p.add_argument("--n", type=int, default=50_000, help="policy pairs N")
     p.add_argument("--m", type=int, nargs="+", default=[1250, 12_000], help="expert pairs M")
     p.add_argument("--d", type=int, default=393, help="feature dimension D (humanoid: 376 + 17)")
@@ -58,7 +54,6 @@ def main() -> None:
     )
     p.add_argument("--rff-features", type=int, nargs="+", default=[1024, 4096])
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
     info = environment_info()
     key = jax.random.PRNGKey(0)
@@ -119,13 +114,7 @@ def main() -> None:
             print(
                 f"N={args.n} M={m:<6} RFF F={nf:<5} {t * 1e3:9.1f} ms  rel.err vs exact {rel:.2e}"
             )
-    path = result_path(args.out, "witness", info)
-    path.write_text(
-        json.dumps(
-            dict(environment=info, args=vars(args), ceilings=ceilings, results=rows), indent=2
-        )
-    )
-    print(f"wrote {path}")
+    write_result(args.out, "witness", info, args, ceilings=ceilings, results=rows)
 
 
 if __name__ == "__main__":
