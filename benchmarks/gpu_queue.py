@@ -384,7 +384,9 @@ class Queue:
     def environment(self) -> None:
         out = subprocess.run(
             [sys.executable, "-c",
-             "import json, gmmil_jax, jax; from gmmil_jax.trainer import environment_info;"
+             "import json, gmmil_jax, jax\n"
+             "try:\n    from gmmil_jax.runs import environment_info\n"
+             "except ImportError:\n    from gmmil_jax.trainer import environment_info\n"
              "print(json.dumps(dict(environment_info(), gmmil_jax=gmmil_jax.__file__)))"],
             cwd=self.src, capture_output=True, text=True, env=self.env(),
         )  # fmt: skip
