@@ -19,6 +19,7 @@ and process 0 alone writes the run folder.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -142,8 +143,20 @@ def to_host(tree: Any) -> Any:
     return distributed.to_host(tree)  # gathers across processes (collective)
 
 
+LIKELY_CAUSE = {
+    "sigma1": "too few distinct expert or policy pairs for a median bandwidth; raise "
+    "--num-trajs, lower --subsample or fix --gmmil.bandwidths",
+    "mmd2": "a non-finite bandwidth or cost; see sigma1/sigma2 in metrics.jsonl",
+    "learned_reward": "the cost learner diverged; lower its learning rate",
+    "value_loss": "non-finite rewards or returns reached the value fit",
+}
+"""The likely cause named beside a non-finite metric (``first_bad_quantity``)."""
+LIKELY_CAUSE["sigma2"] = LIKELY_CAUSE["sigma1"]
+
+
 def first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) -> str | None:
-    """Name of the first non-finite quantity among params and losses, else None.
+    """Name of the first non-finite quantity among params, losses, the cost's bandwidths
+    and MMD², with its likely cause, else None.
 
     Only the parameters come to the host (not the environment state)."""
     checks = {
@@ -153,9 +166,10 @@ def first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) -
     for name, tree in checks.items():
         if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(tree)):
             return name
-    for name in ("value_loss", "kl", "learned_reward", "entropy"):
+    for name in ("sigma1", "sigma2", "mmd2", "value_loss", "kl", "learned_reward", "entropy"):
         if name in metrics_host and not np.all(np.isfinite(metrics_host[name])):
-            return f"metric '{name}'"
+            cause = f" ({LIKELY_CAUSE[name]})" if name in LIKELY_CAUSE else ""
+            return f"metric '{name}'{cause}"
     return None
 
 
@@ -301,7 +315,8 @@ def progress_line(config: TrainConfig, chunk_size: int, log: Callable[[str], Non
             f"[{config.env} {config.algo}] iter {it}/{config.iterations}  "
             f"env steps {it * batch * config.num_seeds:,}  "
             f"{chunk_size * batch * config.num_seeds / p.chunk_s:,.0f} steps/s  "
-            f"return {runs.fmt(train_ret)}"
+            # – : no episode finished in the last batch (not a NaN of the training)
+            f"return {runs.fmt(train_ret) if np.isfinite(train_ret) else '–'}"
         )
         if "mmd2" in metrics:
             line += f"  MMD² {float(np.mean(metrics['mmd2'][:, -1])):.4f}"
@@ -369,6 +384,14 @@ def train(
             f"--algo {config.algo} imitates demonstrations: pass expert= "
             "(experts.expert_data_for(config) for the shipped ones)"
         )
+    if expert is not None and config.algo.startswith("gmmil") and not config.gmmil.bandwidths:
+        pairs = int((np.asarray(expert.weights) > 0).sum(axis=-1).min())
+        if pairs < 2:  # σ₂ = median expert-expert distance: NaN on every line otherwise
+            raise ValueError(
+                f"the expert set holds {pairs} state-action pair per run: GMMIL's median "
+                "bandwidth needs at least 2; raise --num-trajs, lower --subsample or fix "
+                "--gmmil.bandwidths"
+            )
     main = distributed.is_main_process()
     if not main:
         log = _silent  # process 0 reports for all
@@ -380,25 +403,42 @@ def train(
     keys = seed_keys(config)
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
-    start_iter = 0
+    start_iter, finished = 0, False
     if resume is not None:
         start_iter, state = checkpoints.restore(ckpt_dir, to_host(state))
         state = trainer.place(state)
-        if main:
+        finished = start_iter >= config.iterations and (path / "summary.json").is_file()
+        if main and not finished:
             runs.truncate_metrics(path / "metrics.jsonl", start_iter)
-        log(f"resumed {path} at iteration {start_iter}")
+        if not finished:
+            log(f"resumed {path} at iteration {start_iter}")
     else:
         if warm_start is not None:
             state = trainer.place(warm_start(to_host(state)))
         if main:
             runs.write_config(path, config, task=dataclasses.asdict(trainer.spec))
         checkpoints.save(ckpt_dir, 0, to_host(state), keep=config.keep_checkpoints)
+    if trainer.spec.backend != "jax":  # a MuJoCo task: say once who integrates it
+        engine = {"mujoco": "MuJoCo's C engine", "mjx": "MJX"}[trainer.spec.backend]
+        log(
+            f"{config.env}: physics on {engine} (--backend {config.backend} -> "
+            f"{trainer.spec.backend}), '{config.physics}' profile"
+        )
     if config.algo == "true-reward" and resume is None:
         shaping = f" + shaping '{config.shaping}'" if config.shaping else ""
         log(f"training on the TRUE task reward of {config.env}{shaping} (no imitation)")
     init_s = time.perf_counter() - t0
     eval_keys = trainer.place(jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
 
+    if finished:  # its last evaluation again (the same keys and returns); nothing written
+        last_keys = jax.vmap(lambda k: jax.random.fold_in(k, start_iter))(eval_keys)
+        eval_returns, eval_det = to_host(trainer.evaluate_modes(state, last_keys))
+        log(
+            f"{path} is finished ({start_iter} of {config.iterations} iterations): nothing "
+            f"changed; plot it with `python -m gmmil_jax.plot {path}`"
+        )
+        summary = json.loads((path / "summary.json").read_text())
+        return TrainResult(path, state, eval_returns, summary, eval_det)
     deadlines = [Deadline.chunks(stop_after_chunks)] if stop_after_chunks is not None else []
     if config.max_minutes is not None:
         deadlines.append(Deadline.minutes(config.max_minutes))
@@ -441,6 +481,7 @@ def train(
         iterations=iterations,
         env_steps_per_seed=iterations * config.batch_size,
         physics=config.physics,
+        backend=trainer.spec.backend,
         **runs.eval_summary(config.env, eval_returns, eval_det),
         init_s=init_s,
         compile_s=loop.compile_s,
@@ -449,4 +490,5 @@ def train(
     )
     if main:
         runs.write_json(path / "summary.json", summary)
+    log(f"run written to {path}; plot it with `python -m gmmil_jax.plot {path}`")
     return TrainResult(path, state, eval_returns, summary, eval_det)
