@@ -34,14 +34,16 @@ prepare)
       git check-ignore -q "$gpu/src.tar.gz" || { echo "$gpu is not ignored by git" >&2; exit 1; } ;;
   esac
   git archive --format=tar -o "$gpu/src.tar" HEAD
-  commit=$(git rev-parse HEAD)
+  commit=$(git rev-parse HEAD) state=clean  # the snapshot is the commit (gmmil_jax.runs.commit_state)
   if [ "${2:-}" = --overlay ]; then  # the dry run: HEAD with these files as they are here
     shift 2
     tar rf "$gpu/src.tar" "$@"
     commit="$commit+$(cat "$@" | sha1sum | cut -c1-8)"
+    printf '%s\n' "$@" | grep -qE '^(gmmil_jax/|experiments/|pyproject.toml)' && state=dirty
   fi
   gzip -f "$gpu/src.tar"
   echo "$commit" > "$gpu/commit"
+  echo "$state" > "$gpu/commit_state"
   [ -d .peerwhl ] && [ "${PREPARE_PEER:-0}" = 1 ] && rm -rf "$gpu/peerwhl" && cp -r .peerwhl "$gpu/peerwhl"
   echo "snapshot of $(cat "$gpu/commit"); state: $(ls "$gpu/state" | tr '\n' ' ')"
   du -sh "$gpu" .whl 2>/dev/null
@@ -69,9 +71,10 @@ start)
     for f in "$gpu"/state/*.tar.gz; do
       [ -f "$f" ] && { tar xzf "$f" -C "$root/work" && echo "resumes from $f"; }
     done
-    export GMMIL_COMMIT=$(cat "$gpu/commit") PYTHONUNBUFFERED=1 \
+    export GMMIL_COMMIT=$(cat "$gpu/commit") GMMIL_COMMIT_STATE=$(cat "$gpu/commit_state" 2>/dev/null) \
+      PYTHONUNBUFFERED=1 \
       XLA_PYTHON_CLIENT_PREALLOCATE=false GMMIL_CACHE=$root/cache
-    echo "commit $GMMIL_COMMIT"
+    echo "commit $GMMIL_COMMIT ($GMMIL_COMMIT_STATE)"
     python3 -c "import jax; print('jax', jax.__version__, jax.devices())" 2>&1 | grep -v warp
     nvidia-smi 2>&1 || echo "(no nvidia-smi)"
     cd "$root/src" || exit 1

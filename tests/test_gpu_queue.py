@@ -93,6 +93,8 @@ def test_queue_dry_run_start_wait_cut_resume(tmp_path):
     assert status1["commit"] == commit
     assert status1["environment"]["commit"] == commit
     assert status1["environment"]["gmmil_jax"].startswith(str(root / "src"))  # the snapshot
+    # The snapshot is HEAD plus benchmarks/ files: the code (gmmil_jax/, experiments/) is clean.
+    assert status1["environment"].get("commit_state", "clean") == "clean"
     experts = next(i for i in status1["items"] if i["item"] == "experts")
     assert experts["tasks"]["cartpole"]["state"] == "trained"
     assert "experts/cartpole/expert.json" in _members(tmp_path / "out1" / "experts.tar.gz")
