@@ -134,9 +134,14 @@ def _bare_rollout(raw_task, state, key, num_envs: int, length: int):
     return fn, (start, control)
 
 
-def compile_all(jobs: list[dict], threads: int) -> None:
+def compile_all(jobs: list[dict], threads: int, skip_raw_mjx: bool = False) -> None:
     """Compile every scan, ``threads`` at a time (XLA compiles outside the GIL)."""
-    work = [(job, kind) for job in jobs for kind in ("ours", "raw")]
+    work = [
+        (job, kind)
+        for job in jobs
+        for kind in ("ours", "raw")
+        if not (skip_raw_mjx and kind == "raw" and job["backend"] == "mjx")
+    ]
 
     def one(item):
         job, kind = item
@@ -153,7 +158,10 @@ def compile_all(jobs: list[dict], threads: int) -> None:
 def time_job(job: dict, repeats: int) -> dict:
     steps = job["num_envs"] * job["length"]
     t_ours = best_time(job["ours_compiled"], *job["ours"][1], repeats=repeats)
-    t_raw = best_time(job["raw_compiled"], *job["raw"][1], repeats=repeats)
+    if "raw_compiled" in job:
+        t_raw = best_time(job["raw_compiled"], *job["raw"][1], repeats=repeats)
+    else:  # --skip-raw-mjx
+        t_raw, job["raw_compile_s"] = float("nan"), float("nan")
     raw_name = "rollout_c" if job["backend"] == "mujoco" else "raw_mjx"
     row = dict(
         task=job["task"],
@@ -218,6 +226,11 @@ def main() -> None:
     p.add_argument(
         "--mjx-length", type=int, default=None, help="steps per timed MJX scan (default --length)"
     )
+    p.add_argument(
+        "--skip-raw-mjx",
+        action="store_true",
+        help="time MJX's ours only, not raw mjx.step (halves MJX's compile time on a CPU)",
+    )
     p.add_argument("--out", default="benchmarks/results", help="output folder")
     args = p.parse_args()
     if args.backend != ["mjx"] and args.out == "benchmarks/results":
@@ -243,7 +256,7 @@ def main() -> None:
             for physics in args.physics
         ]
         t = time.perf_counter()
-        compile_all(jobs, args.compile_threads)
+        compile_all(jobs, args.compile_threads, args.skip_raw_mjx)
         print(
             f"{task}: compiled {2 * len(jobs)} scans in {time.perf_counter() - t:.1f} s", flush=True
         )

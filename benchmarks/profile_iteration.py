@@ -118,13 +118,22 @@ def main() -> None:
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--rollout-length", type=int, default=None)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument(
+        "--backend",
+        default=None,
+        choices=envs.BACKENDS,
+        help="physics backend of the MuJoCo tasks (default: the preset's, auto); when given, "
+        "the JSON is profile-<algo>-<backend>-<device>.json",
+    )
     args = p.parse_args()
     info = environment_info()
     results = []
     for task in args.env:
         over = {
             k: v
-            for k, v in dict(num_envs=args.num_envs, rollout_length=args.rollout_length).items()
+            for k, v in dict(
+                num_envs=args.num_envs, rollout_length=args.rollout_length, backend=args.backend
+            ).items()
             if v
         }
         config = preset(task, algo=args.algo, **over)
@@ -135,6 +144,7 @@ def main() -> None:
                 task=task,
                 algo=args.algo,
                 batch_size=config.batch_size,
+                backend=envs.spec(task, backend=config.backend).backend,
                 expert=source,
                 expert_pairs=None if expert is None else int(expert.weights[0].sum()),
                 phases=r,
@@ -147,7 +157,8 @@ def main() -> None:
             if isinstance(v, dict) and k != "iteration"
         )
         print(f"{task} {args.algo} B={config.batch_size}: iteration {1e3 * it:.1f} ms = {shares}")
-    write_result(args.out, f"profile-{args.algo}", info, args, results=results)
+    stem = f"profile-{args.algo}" + (f"-{args.backend}" if args.backend else "")
+    write_result(args.out, stem, info, args, results=results)
 
 
 if __name__ == "__main__":

@@ -229,7 +229,8 @@ def mmd2(
             )
         )
 
-    n, m = x.shape[0], y.shape[0]
+    # floats: n² of a MuJoCo batch (50,000²) overflows the int32 that JAX casts a Python int to
+    n, m = float(x.shape[0]), float(y.shape[0])
     sxx, syy, sxy = sums(x, x), sums(y, y), sums(x, y)
     if not unbiased:
         return sxx / n**2 + syy / m**2 - 2.0 * sxy / (n * m)
@@ -245,6 +246,7 @@ def mmd2_from_sums(
     sum_xx: jax.Array, sum_yy: jax.Array, sum_xy: jax.Array, n: int, m: int
 ) -> jax.Array:
     """Biased MMD² from the three kernel sums Σk(x,x'), Σk(y,y'), Σk(x,y)."""
+    n, m = float(n), float(m)  # n² overflows int32 at MuJoCo batch sizes
     return sum_xx / n**2 + sum_yy / m**2 - 2.0 * sum_xy / (n * m)
 
 

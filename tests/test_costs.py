@@ -690,3 +690,22 @@ def test_linear_additive_option_keeps_the_old_class():
     # shifted by the running bound, so differences between pairs are those of φ·w / F
     d = np.asarray(r).reshape(-1) - raw
     assert np.ptp(d) < 1e-4 * np.abs(raw).max()
+
+
+def test_gmmil_reward_traces_at_the_mujoco_batch_of_50000_pairs():
+    # The protocol's MuJoCo batch: 1,000 copies × 50 steps. n² = 2.5e9 as a Python int
+    # cast to int32 raised OverflowError while tracing the reward (found profiling hopper).
+    learner = make_gmmil(CARTPOLE, GMMILConfig())
+    expert, _, _ = random_expert(CARTPOLE, 0)
+    first = jax.eval_shape(lambda: random_batch(CARTPOLE, 1))
+    big = jax.ShapeDtypeStruct((50, 1000), jnp.int32)
+    obs = jax.ShapeDtypeStruct((50, 1000, CARTPOLE.obs_dim), jnp.float32)
+    batch = first.replace(
+        obs=obs, next_obs=obs, action=big,
+        **{k: jax.ShapeDtypeStruct((50, 1000), jnp.float32) for k in (
+            "reward", "terminated", "truncated", "done", "log_prob", "episode_return",
+            "episode_length")},
+    )
+    state = jax.eval_shape(learner.init, KEY, expert, batch)
+    r, metrics = jax.eval_shape(learner.reward, state, batch, None)
+    assert r.shape == (50, 1000) and metrics["mmd2"].dtype == jnp.float32

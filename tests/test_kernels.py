@@ -494,3 +494,14 @@ def test_symmetric_kernel_sums_match_the_full_evaluation(n, block_size):
     np.testing.assert_allclose(sym(x, f32(BW), w, block_size=block_size), want, rtol=2e-5)
     full = kernel_sums(x, x, f32(BW), w, block_size=block_size)
     np.testing.assert_allclose(sym(x, f32(BW), w, block_size=block_size), full, rtol=2e-5)
+
+
+def test_mmd2_at_mujoco_batch_sizes_does_not_overflow():
+    # n = 50,000 policy pairs: n² = 2.5e9 does not fit the int32 that JAX makes of a Python
+    # int, which raised OverflowError inside GMMIL's reward at the MuJoCo protocol's batch.
+    from gmmil_jax.kernels import mmd2_from_sums
+
+    n, m = 50_000, 12_000
+    got = float(mmd2_from_sums(jnp.float32(n * n * 0.5), jnp.float32(m * m * 0.7),
+                               jnp.float32(n * m * 0.4), n, m))
+    assert abs(got - (0.5 + 0.7 - 0.8)) < 1e-5

@@ -95,8 +95,9 @@ def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
                 x, x, state.expert_x, state.bandwidths, w, state.expert_w, mesh=mesh, **kw
             )
         m = jnp.sum(state.expert_w)
-        mmd2 = jnp.dot(w, sx) / n**2 + state.sum_yy / m**2 - 2.0 * jnp.dot(w, sy) / (n * m)
-        cost = (sx / n - sy / m) / jnp.sqrt(jnp.maximum(mmd2, 1e-12))
+        nf = float(n)  # n² of a MuJoCo batch (50,000²) overflows a Python int cast to int32
+        mmd2 = jnp.dot(w, sx) / nf**2 + state.sum_yy / m**2 - 2.0 * jnp.dot(w, sy) / (nf * m)
+        cost = (sx / nf - sy / m) / jnp.sqrt(jnp.maximum(mmd2, 1e-12))
         r = sign_shift(-cost, spec.ends_on).reshape(batch.reward.shape)
         return r, dict(mmd2=mmd2, sigma1=state.bandwidths[0], sigma2=state.bandwidths[1])
 
