@@ -8,8 +8,9 @@
 #   bash benchmarks/gpu_queue.sh start && bash benchmarks/gpu_queue.sh wait
 #   bash benchmarks/gpu_queue.sh wait
 #   bash benchmarks/gpu_queue.sh wait
-# After each call, here: cp <files_at>/* .gpu/state/ (and keep a copy in .gpu-back/): the
-# next hold's `start` unpacks .gpu/state/*.tar.gz and resumes from them.
+# After each call, here: `bash benchmarks/gpu_queue.sh keep <files_at>` (a copy in
+# .gpu-back/<time>/, the tars into .gpu/state/): the next hold's `start` unpacks
+# .gpu/state/*.tar.gz and resumes from them.
 #
 # start: installs the carried wheels, unpacks the snapshot into $QUEUE_ROOT/src (default
 #        /tmp/queue) and the carried state into $QUEUE_ROOT/work, prints jax's version and
@@ -106,6 +107,16 @@ wait)
   nvidia-smi --query-gpu=name,utilization.gpu,memory.used --format=csv,noheader 2>/dev/null
   ls -la "$OUT"
   ;;
+keep)  # here, after each call: keep <files_at> in .gpu-back/<time>/, its tars as the state
+  set -e
+  src=${2:?usage: $0 keep FILES_AT}
+  back=.gpu-back/$(date -u +%Y%m%d-%H%M%S)
+  mkdir -p "$back" "$gpu/state"
+  cp -r "$src"/. "$back"/
+  for f in "$src"/*.tar.gz; do [ -f "$f" ] && cp "$f" "$gpu/state/"; done
+  echo "kept in $back: $(ls "$back" | tr '\n' ' ')"
+  du -sh "$gpu" .whl
+  ;;
 *)
-  echo "usage: $0 prepare [--overlay FILE...] | start | wait" >&2; exit 2 ;;
+  echo "usage: $0 prepare [--overlay FILE...] | start | wait | keep FILES_AT" >&2; exit 2 ;;
 esac
