@@ -117,6 +117,42 @@ keep)  # here, after each call: keep <files_at> in .gpu-back/<time>/, its tars a
   echo "kept in $back: $(ls "$back" | tr '\n' ' ')"
   du -sh "$gpu" .whl
   ;;
+unpack)  # here: the experts that came back go into the package only where they beat it
+  set -e
+  src=${2:?usage: $0 unpack FILES_AT}
+  tmp=$(mktemp -d)
+  tar xzf "$src/experts.tar.gz" -C "$tmp"
+  for dir in "$tmp"/experts/*/; do
+    task=$(basename "$dir")
+    [ -f "$dir/expert.json" ] || continue
+    verdict=$(python3 - "$dir/expert.json" "gmmil_jax/experts/$task/expert.json" <<'PY'
+import json, sys
+new = json.load(open(sys.argv[1]))["eval_return"]["mean"]
+try:
+    old = json.load(open(sys.argv[2]))["eval_return"]["mean"]
+except OSError:
+    old = None
+print("package" if old is None or new > old else "results", new, old)
+PY
+)
+    set -- $verdict
+    if [ "$1" = package ]; then
+      dest=gmmil_jax/experts/$task
+      rm -rf "$dest" && mkdir -p "$dest"
+    else  # the package's (e.g. a CPU expert) is better: keep it, store the GPU one aside
+      dest=results/gpu/experts/$task
+      rm -rf "$dest" && mkdir -p "$dest"
+    fi
+    for f in policy train_state expert.json demos.npz; do
+      [ -e "$dir/$f" ] && cp -r "$dir/$f" "$dest/"
+    done
+    mkdir -p results/gpu/experts
+    cp "$tmp/experts/$task.log" "results/gpu/experts/$task.log" 2>/dev/null || true
+    echo "$task: GPU expert $2 (package had $3) -> $dest"
+  done
+  rm -rf "$tmp"
+  ;;
 *)
-  echo "usage: $0 prepare [--overlay FILE...] | start | wait | keep FILES_AT" >&2; exit 2 ;;
+  echo "usage: $0 prepare [--overlay FILE...] | start | wait | keep FILES_AT | unpack FILES_AT" >&2
+  exit 2 ;;
 esac
