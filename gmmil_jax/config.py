@@ -142,7 +142,7 @@ class TrainConfig:
     updates_per_batch: int = 1
     """TRPO updates per batch of trajectories (importance-weighted after the first; 5 for gmmil-is)."""
     obs_norm: Literal["fixed", "running"] = "fixed"
-    """Observation standardisation: 'fixed' (the expert data's statistics, or the initial policy's for true-reward) or 'running' (merged from every batch; true-reward only, for MuJoCo experts)."""
+    """Observation standardisation: 'fixed' (the expert data's statistics, or the initial policy's for true-reward) or 'running' (those statistics, then merged with every policy batch: the MuJoCo experts, and imitation as the released GAIL code does; issue 15 item 7 measures both on hopper)."""
     max_minutes: Optional[float] = None
     """Stop after the first chunk that ends past this many minutes of training (compile excluded); the iterations reached are recorded."""
     shaping: Optional[str] = None
@@ -410,11 +410,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"--bc.train-fraction must be in (0, 1), got {config.bc.train_fraction}")
     if config.obs_norm not in ("fixed", "running"):
         raise ValueError(f"--obs-norm must be 'fixed' or 'running', got {config.obs_norm!r}")
-    if config.obs_norm == "running" and config.algo != "true-reward":
-        raise ValueError(
-            "--obs-norm running is for true-reward training only; imitation standardises "
-            "with the expert data's statistics"
-        )
+    if config.obs_norm == "running" and config.algo == "bc":
+        raise ValueError("--obs-norm running needs policy batches; bc trains on the expert data only")
     if config.max_minutes is not None and config.max_minutes <= 0:
         raise ValueError(f"--max-minutes must be positive, got {config.max_minutes}")
     if config.algo == "true-reward" and config.updates_per_batch != 1:

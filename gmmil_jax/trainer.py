@@ -153,6 +153,9 @@ class Trainer:
         With ``expert`` (imitation), observations are standardised with the expert's
         statistics; without (true reward), with those of a first rollout of the initial
         policy. That first batch also goes to ``cost.init`` (GMMIL's σ₁ is measured on it).
+        With ``obs_norm='running'`` those statistics are the start of running moments that
+        every policy batch then updates (imitation: counted as the expert's weight Σw pairs,
+        as the released GAIL code seeds its policy's standardiser with the expert data).
         """
         k_pol, k_val, k_env, k_roll, k_cost, key = jax.random.split(key, 6)
         cfg = self.config
@@ -175,12 +178,10 @@ class Trainer:
             stats = ObsStats.from_data(probe.obs)
         moments = RunningMoments.empty(self.spec.obs_dim)
         if cfg.obs_norm == "running":
-            if probe is None:  # config.validate refuses it first; this keeps init_one whole
-                raise ValueError(
-                    "obs_norm='running' is for true-reward training only (imitation "
-                    "standardises observations with the expert's statistics)"
-                )
-            moments = moments.update(probe.obs)
+            if probe is None:
+                moments = RunningMoments(jnp.sum(expert.weights), stats.mean, stats.std**2)
+            else:
+                moments = moments.update(probe.obs)
             stats = moments.stats()
         env_state, first = rollout(
             self.env, self.policy, policy_params, stats, env_state, k_roll, cfg.rollout_length

@@ -151,7 +151,7 @@ def test_help_documents_every_option():
         (["--env", "cartpole", "--eval-episodes", "0"], "--eval-episodes must be positive"),
         (["--env", "cartpole", "--gmmil.bandwidths", "0"], "--gmmil.bandwidths must be positive"),
         (["--env", "cartpole", "--gail.lr", "0"], "learning rates must be positive"),
-        (["--env", "cartpole", "--obs-norm", "running"], "true-reward training only"),
+        (["--env", "cartpole", "--algo", "bc", "--obs-norm", "running"], "bc trains on the expert"),
         (["--env", "cartpole", "--max-minutes", "-1"], "--max-minutes must be positive"),
         (["--env", "cartpole", "--num-envs", "lots"], "invalid int value: 'lots'"),
     ],

@@ -216,11 +216,29 @@ def test_running_obs_norm_moves_the_statistics_during_training():
     np.testing.assert_allclose(state.obs_stats.std, np.sqrt(state.obs_moments.var), rtol=1e-6)
 
 
-def test_running_obs_norm_is_refused_for_imitation():
+def test_running_obs_norm_of_imitation_starts_from_the_expert_and_moves():
+    """Issue 15.7, the released GAIL code: the policy's standardiser is seeded with the expert
+    data (count Σw, its weighted mean and variance), then every policy batch is merged in."""
     from gmmil_jax.config import validate
+    from gmmil_jax.experts import expert_data_for
 
-    with pytest.raises(ValueError, match="true-reward training only"):
-        validate(preset("cartpole", algo="gmmil", obs_norm="running"))
+    config = preset("cartpole", algo="gmmil", obs_norm="running", num_trajs=4, **TINY)
+    expert = expert_data_for(config)
+    trainer = Trainer(config)
+    state = trainer.init(seed_keys(config), expert)
+    w = np.asarray(expert.weights[0], np.float64)
+    x = np.asarray(expert.obs[0], np.float64)
+    mean = (w[:, None] * x).sum(0) / w.sum()
+    var = (w[:, None] * (x - mean) ** 2).sum(0) / w.sum()
+    np.testing.assert_allclose(state.obs_moments.count[0], w.sum())
+    np.testing.assert_allclose(state.obs_moments.mean[0], mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(state.obs_moments.var[0], var, rtol=1e-4, atol=1e-6)
+    state, _ = trainer.chunk(state)
+    np.testing.assert_allclose(
+        state.obs_moments.count[0], w.sum() + config.chunk_size * config.batch_size
+    )
+    with pytest.raises(ValueError, match="bc trains on the expert data only"):
+        validate(preset("cartpole", algo="bc", obs_norm="running"))
 
 
 # ----------------------------------------------------------------------------- issue 15
