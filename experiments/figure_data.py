@@ -222,8 +222,10 @@ def select_entries(
     sweeps: Sequence[tuple[Path, dict[str, Any]]],
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """``{task: {algorithm: chosen}}`` over ``sweeps`` (``(path, result)``, command-line
-    order). Where several files have a task's algorithm, the chosen one has the longest
-    ``training_length``, then the most runs, then comes last. ``chosen`` holds ``entry``
+    order). Where several files have a task's algorithm, the chosen one is complete (not
+    cut by ``--max-minutes``), then scored on the policy's mode (``table_deterministic``,
+    results since issue 15: the released pipeline's evaluation, BC's released schedule),
+    then has the longest ``training_length``, then the most runs, then comes last. ``chosen`` holds ``entry``
     (the algorithm's object), ``path``, ``expert``, ``random``, ``num_seeds`` and
     ``length``. Tasks are in ``TASK_ORDER``, algorithms in file order; a task whose files
     have no algorithm yet maps to ``{}``."""
@@ -239,7 +241,13 @@ def select_entries(
                 random=float(result["random_return"]),
                 num_seeds=len({run["seed"] for run in entry["runs"]}),
                 length=training_length(name, entry["config"]),
-                rank=(training_length(name, entry["config"]), len(entry["runs"]), order),
+                rank=(
+                    bool(entry.get("complete", True)),
+                    "table_deterministic" in entry,
+                    training_length(name, entry["config"]),
+                    len(entry["runs"]),
+                    order,
+                ),
                 file_rank=(float(entry["config"]["iterations"]), len(entry["runs"]), order),
             )
             old = chosen[task].get(name)

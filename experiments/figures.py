@@ -3,9 +3,11 @@
     python experiments/figures.py results results/protocol --out results/figures
 
 Inputs are ``<task>.json`` files, or folders holding them (only files named after a task
-are read from a folder). When one task and algorithm appear in several files, the run
-with the longer training wins: more iterations (``config["iterations"]``; BC: its
-``bc.steps``), then more runs, then the file named later on the command line. So
+are read from a folder). When one task and algorithm appear in several files, a complete
+entry wins over one cut by ``--max-minutes``, then one scored on the policy's mode
+(results since issue 15) over one scored on samples only, then the run with the longer
+training: more iterations (``config["iterations"]``; BC: its ``bc.steps``), then more
+runs, then the file named later on the command line. So
 ``results/protocol/`` (300 iterations, 7 seeds, GPU) replaces ``results/`` (100
 iterations, 3 seeds, CPU) algorithm by algorithm; a footer under each figure says which
 training length (iterations × seeds) each task's curves have. Scores are normalised as

@@ -120,6 +120,28 @@ def test_select_prefers_more_iterations_then_more_runs_then_later_file(tmp_path)
     assert back["gmmil"]["path"] == files[1] and back["gail"]["path"] == files[0]
 
 
+def test_select_prefers_complete_then_mode_scored_entries(tmp_path):
+    """A complete entry beats one cut by --max-minutes; then one scored on the policy's
+    mode (issue 15: the released evaluation, BC's 1,000 steps) beats a longer one scored on
+    samples only."""
+    old = sweep_result("cartpole", dict(bc=(100, 0.0), fem=(300, 0.0), gtal=(300, 0.0)))
+    new = sweep_result("cartpole", dict(bc=(100, 5.0), fem=(300, 5.0), gtal=(300, 5.0)))
+    old["algorithms"]["bc"]["config"]["bc"]["steps"] = 5000
+    new["algorithms"]["bc"]["config"]["bc"]["steps"] = 1000
+    for entry in new["algorithms"].values():
+        entry["table_deterministic"] = entry["table"]
+    new["algorithms"]["gtal"]["complete"] = False  # cut: the complete old one stays
+    files = [
+        write(tmp_path / "a" / "cartpole.json", old),
+        write(tmp_path / "b" / "cartpole.json", new),
+    ]
+    for order in (files, files[::-1]):
+        chosen = figures.select_entries([(f, figures.load_sweep(f)) for f in order])["cartpole"]
+        assert chosen["bc"]["path"] == files[1]  # mode-scored, though 1,000 < 5,000 steps
+        assert chosen["fem"]["path"] == files[1]
+        assert chosen["gtal"]["path"] == files[0]
+
+
 def test_bc_length_is_its_gradient_steps():
     assert figures.training_length("bc", dict(iterations=100, bc=dict(steps=5000))) == 5000
     assert figures.training_length("gail", dict(iterations=100, bc=dict(steps=5000))) == 100
