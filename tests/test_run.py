@@ -152,6 +152,8 @@ def test_help_documents_every_option():
         (["--env", "cartpole", "--gmmil.bandwidths", "0"], "--gmmil.bandwidths must be positive"),
         (["--env", "cartpole", "--gail.lr", "0"], "learning rates must be positive"),
         (["--env", "cartpole", "--algo", "bc", "--obs-norm", "running"], "bc trains on the expert"),
+        (["--env", "cartpole", "--backend", "mujoco"], "'cartpole' takes only 'auto'"),
+        (["--env", "hopper", "--backend", "gpu"], "invalid choice: 'gpu'"),
         (["--env", "cartpole", "--max-minutes", "-1"], "--max-minutes must be positive"),
         (["--env", "cartpole", "--num-envs", "lots"], "invalid int value: 'lots'"),
     ],
