@@ -34,8 +34,9 @@ prepare)
     "$(git rev-parse --show-toplevel)"/*)
       git check-ignore -q "$gpu/src.tar.gz" || { echo "$gpu is not ignored by git" >&2; exit 1; } ;;
   esac
-  git archive --format=tar -o "$gpu/src.tar" HEAD
-  commit=$(git rev-parse HEAD) state=clean  # the snapshot is the commit (gmmil_jax.runs.commit_state)
+  ref=${QUEUE_REF:-HEAD}  # e.g. the commit the dry run last passed on
+  git archive --format=tar -o "$gpu/src.tar" "$ref"
+  commit=$(git rev-parse "$ref") state=clean  # the snapshot is the commit (gmmil_jax.runs.commit_state)
   if [ "${2:-}" = --overlay ]; then  # the dry run: HEAD with these files as they are here
     shift 2
     tar rf "$gpu/src.tar" "$@"
