@@ -165,5 +165,5 @@ def test_unstable_simulation_is_one_clear_error(stepper):
     vec = bits.view(np.float64)
     vec[1 + task.nq + 2] = 1e30  # qvel[2]: huge velocity -> MuJoCo's BADQACC warning
     bad = state.replace(pipeline_state=state.pipeline_state.replace(state=jnp.asarray(bits)))
-    with pytest.raises(Exception, match="hopper: MuJoCo reports an unstable simulation in copy 0"):
+    with pytest.raises(Exception, match="hopper: MuJoCo reports an unstable simulation in copies 0-0"):
         jax.block_until_ready(step(bad, jnp.zeros(3, jnp.float32)))

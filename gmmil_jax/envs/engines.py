@@ -160,6 +160,11 @@ class CEngine:
             f: _field_shape(model, f) if f in self.fields else (0,) for f in HOST_FIELDS
         }
         self._datas = [mujoco.MjData(model) for _ in range(self.num_threads)]
+        # Views onto each MjData's arrays, fetched once: per copy, a pybind attribute lookup
+        # costs about as much as a small model's physics step.
+        self._views = {
+            id(d): (d.ctrl, [(f, getattr(d, f)) for f in self.fields]) for d in self._datas
+        }
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         # Callbacks of different devices (several CPU devices) may run at once: one at a time.
         self._lock = threading.Lock()
@@ -187,8 +192,8 @@ class CEngine:
     # --- host work -----------------------------------------------------------------
     def _read(self, d: mujoco.MjData, out: dict[str, np.ndarray], i: int) -> None:
         mujoco.mj_getState(self.model, d, out["state"][i], STATE_SPEC)
-        for f in self.fields:
-            out[f][i] = getattr(d, f)
+        for f, view in self._views[id(d)][1]:
+            out[f][i] = view
 
     def _parallel(self, fn, n: int) -> None:
         """``fn(d, lo, hi)`` over row ranges, one per thread (its own ``MjData``)."""
@@ -228,24 +233,28 @@ class CEngine:
         state = np.ascontiguousarray(state).reshape(-1, 2 * self.state_size).view(np.float64)
         action = np.asarray(action, np.float64).reshape(-1, self.model.nu)
         out = self._empty(action.shape[0])
+        model, fs, spec, rne = self.model, self.frame_skip, STATE_SPEC, self.rne_post_constraint
+        step, set_state = mujoco.mj_step, mujoco.mj_setState
 
         def work(d, lo, hi):
+            ctrl = self._views[id(d)][0]
+            before = [d.warning[w].number for w in _UNSTABLE]
             for i in range(lo, hi):
-                mujoco.mj_setState(self.model, d, state[i], STATE_SPEC)
-                d.ctrl[:] = action[i]
-                before = [d.warning[w].number for w in _UNSTABLE]
-                mujoco.mj_step(self.model, d, nstep=self.frame_skip)
-                for (w, what), n in zip(_UNSTABLE.items(), before):
-                    if d.warning[w].number != n:
-                        raise PhysicsError(
-                            f"{self.task}: MuJoCo reports an unstable simulation in copy {i} "
-                            f"(NaN, Inf or huge value in {what} at DOF {d.warning[w].lastinfo}); "
-                            "the run stops here and keeps its last checkpoint. Lower the "
-                            "policy's actions or check the model."
-                        )
-                if self.rne_post_constraint:
-                    mujoco.mj_rnePostConstraint(self.model, d)
+                set_state(model, d, state[i], spec)
+                ctrl[:] = action[i]
+                step(model, d, nstep=fs)
+                if rne:
+                    mujoco.mj_rnePostConstraint(model, d)
                 self._read(d, out, i)
+            # Checked once per thread: a diverged copy is rare and stops the run anyway.
+            for (w, what), n in zip(_UNSTABLE.items(), before):
+                if d.warning[w].number != n:
+                    raise PhysicsError(
+                        f"{self.task}: MuJoCo reports an unstable simulation in copies {lo}-{hi - 1} "
+                        f"(NaN, Inf or huge value in {what} at DOF {d.warning[w].lastinfo}); "
+                        "the run stops here and keeps its last checkpoint. Lower the "
+                        "policy's actions or check the model."
+                    )
 
         with self._lock:
             self._parallel(work, action.shape[0])
