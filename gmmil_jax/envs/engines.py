@@ -192,7 +192,8 @@ class CEngine:
     # --- host work -----------------------------------------------------------------
     def _read(self, d: mujoco.MjData, out: dict[str, np.ndarray], i: int) -> None:
         mujoco.mj_getState(self.model, d, out["state"][i], STATE_SPEC)
-        for f, view in self._views[id(d)][1]:
+        views = self._views.get(id(d))  # None for an outside MjData (data_from)
+        for f, view in views[1] if views else [(f, getattr(d, f)) for f in self.fields]:
             out[f][i] = view
 
     def _parallel(self, fn, n: int) -> None:
