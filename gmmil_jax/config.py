@@ -412,8 +412,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"--obs-norm must be 'fixed' or 'running', got {config.obs_norm!r}")
     if config.obs_norm == "running" and config.algo == "bc":
         raise ValueError("--obs-norm running needs policy batches; bc trains on the expert data only")
-    if config.max_minutes is not None and config.max_minutes <= 0:
-        raise ValueError(f"--max-minutes must be positive, got {config.max_minutes}")
+    if config.max_minutes is not None and not 0 < config.max_minutes < float("inf"):
+        raise ValueError(f"--max-minutes must be positive and finite, got {config.max_minutes}")
     if config.algo == "true-reward" and config.updates_per_batch != 1:
         raise ValueError("--updates-per-batch > 1 needs an imitation cost (it reuses a batch)")
     if any(w <= 0 for w in config.policy_hidden + config.value_hidden + config.gail.hidden):

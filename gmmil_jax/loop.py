@@ -331,6 +331,7 @@ def progress_line(config: TrainConfig, chunk_size: int, log: Callable[[str], Non
                 if experts.has_record(config.env):
                     part += f"  score {experts.normalized_score(config.env, ret):.2f}"
                 line += f"  {part}" if n == 0 else f"  ({label}: {part})"
+            line += f"  [{p.eval_returns.shape[1]} eval episodes]"
         line += f"  ETA {runs.eta(eta)}"
         log(line)
 

@@ -17,8 +17,13 @@ without touching what is already saved.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
+import signal
+import socket
 import sys
+import threading
+import time
 from pathlib import Path
 
 import jax
@@ -34,7 +39,13 @@ from gmmil_jax.config import (
 )
 from gmmil_jax.experts import ExpertError, expert_data_for, physics_warning
 from gmmil_jax.loop import TrainingDivergedError, train
-from gmmil_jax.runs import RunFolderError, cpu_warning, latest_run, load_run_config
+from gmmil_jax.runs import (
+    RunFolderError,
+    check_run_name,
+    cpu_warning,
+    latest_run,
+    load_run_config,
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -43,6 +54,19 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):
         self.exit(2, f"error: {message} (see python -m gmmil_jax.run --help)\n")
 
+
+NOT_CONFIG = {
+    "resume",
+    "compile_cache",
+    "distributed",
+    "coordinator",
+    "num_processes",
+    "process_id",
+    "distributed_timeout",
+}
+"""The command's own options (``build_parser``); every other one is a config field."""
+RESUMABLE = {"run_dir", "max_minutes"}
+"""Config flags ``--resume`` honours: where the runs are, and the wall budget."""
 
 DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "gmmil_jax" / "xla"
 
@@ -58,6 +82,42 @@ def enable_compile_cache(directory: str) -> None:
         return
     jax.config.update("jax_compilation_cache_dir", directory)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+INTERRUPTED = "interrupted: the last checkpoint is kept; continue with --resume"
+CTRL_C_GRACE_S = 3.0
+"""Seconds a Ctrl-C waits for the Python-level KeyboardInterrupt before the process ends."""
+_ANSWERED = threading.Event()
+_WAKEUP: list[socket.socket] = []  # the wakeup socket pair, alive as long as the process
+
+
+def answer_ctrl_c(grace_s: float = CTRL_C_GRACE_S) -> None:
+    """Make Ctrl-C end the command within seconds at any point.
+
+    Python raises KeyboardInterrupt only when the main thread runs Python code; while XLA
+    compiles or a compiled chunk runs (minutes for MuJoCo on a CPU) it would wait. The
+    C-level signal handler still writes to ``signal.set_wakeup_fd`` at once: a watcher
+    thread reading it gives the main thread ``grace_s`` to answer as usual, then ends the
+    process (exit 130). Checkpoints are complete steps (``gmmil_jax.checkpoints``), so the
+    last one stays readable and ``--resume`` continues from it.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+    read_end, write_end = socket.socketpair()
+    _WAKEUP[:] = [read_end, write_end]
+    write_end.setblocking(False)
+    signal.set_wakeup_fd(write_end.fileno(), warn_on_full_buffer=False)
+
+    def watch() -> None:
+        while True:
+            data = read_end.recv(64)
+            if signal.SIGINT in data:
+                time.sleep(grace_s)
+                if not _ANSWERED.is_set():  # else the main thread said it already
+                    print(INTERRUPTED, file=sys.stderr, flush=True)
+                os._exit(130)
+
+    threading.Thread(target=watch, name="ctrl-c", daemon=True).start()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -137,19 +197,36 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
     enable_compile_cache(args.compile_cache)
+    answer_ctrl_c()
     try:
         resume = None
         if args.resume is not None:
             run_dir = getattr(args, "run_dir", TrainConfig.run_dir)
+            if args.resume:
+                check_run_name(args.resume, "--resume")
             resume = latest_run(run_dir) if args.resume == "" else Path(run_dir) / args.resume
             if not (resume / "config.json").is_file():
                 raise RunFolderError(f"no run to resume at {resume} (no config.json)")
             config = load_run_config(resume)  # a run continues with the config it started with
+            ignored = sorted(set(vars(args)) - NOT_CONFIG - RESUMABLE)
+            if ignored:
+                flags = ", ".join("--" + d.replace("_", "-") for d in ignored)
+                raise ValueError(
+                    f"--resume continues {resume.name} with the config it started with; drop "
+                    f"{flags} (only --max-minutes may change), or start a new --name"
+                )
         else:
             task = getattr(args, "env", TrainConfig.env)
             envs.spec(task)  # unknown task: one clear line before anything is built
             algo = getattr(args, "algo", TrainConfig.algo)
             config = config_from_args(TrainConfig, args, preset(task, algo=algo))
+            given = set(vars(args))
+            if "eval_episodes" not in given and "num_envs" in given:
+                # A small trial gets a proportionate evaluation (the progress line says how
+                # many episodes): no more episodes than environments it trains on.
+                config = dataclasses.replace(
+                    config, eval_episodes=min(config.eval_episodes, config.num_envs)
+                )
             validate(config)  # bad values fail before any warning about them
         for warning in (cpu_warning(config), physics_warning(config)):
             if warning:
@@ -161,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             # The demonstrations are resolved here: dataset errors surface before any write.
             expert = expert_data_for(config) if config.algo != "true-reward" else None
-            train(config, resume=resume, expert=expert)
+            minutes = getattr(args, "max_minutes", None)  # the one setting a resume may change
+            train(config, resume=resume, expert=expert, max_minutes=minutes)
     except (
         ValueError,
         RunFolderError,
@@ -173,7 +251,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: the last checkpoint is kept; continue with --resume", file=sys.stderr)
+        _ANSWERED.set()
+        print(INTERRUPTED, file=sys.stderr)
+        if _WAKEUP:  # the command line: end now, not after XLA's threads (they may still run)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
         return 130
     return 0
 

@@ -24,7 +24,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from gmmil_jax import distributed, experts
+from gmmil_jax import checkpoints, distributed, experts
 from gmmil_jax.config import TrainConfig, from_dict, to_dict
 
 
@@ -157,6 +157,7 @@ def new_run_dir(config: TrainConfig) -> Path:
     With several processes, process 0 names and creates it and every process gets that
     path (or process 0's error)."""
     name = config.name or f"{config.env}-{config.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+    check_run_name(name, "--name")
     path = Path(config.run_dir) / distributed.broadcast_string(name)
     error = ""
     if distributed.is_main_process():
@@ -170,26 +171,51 @@ def new_run_dir(config: TrainConfig) -> Path:
     return path
 
 
-def create_run_dir(path: Path) -> None:
-    if path.exists() and any(path.iterdir()):
+CLAIM_FILE = ".claimed"
+"""Created with O_EXCL in every new run folder: of two processes starting the same name,
+one gets it and the other fails before writing anything."""
+
+
+def check_run_name(name: str, flag: str) -> None:
+    """``RunFolderError`` unless ``name`` is one folder name (the run stays inside
+    ``--run-dir``: no separator, no '..', not absolute)."""
+    if not name or name in (".", "..") or "/" in name or os.sep in name:
         raise RunFolderError(
-            f"run folder {path} already exists; pass --resume {path.name} to continue it "
-            "or choose another --name"
+            f"{flag} '{name}' must be a plain folder name: runs stay inside --run-dir "
+            "(use --run-dir to put them elsewhere)"
         )
+
+
+def create_run_dir(path: Path) -> None:
+    already = RunFolderError(
+        f"run folder {path} already exists; pass --resume {path.name} to continue it "
+        "or choose another --name"
+    )
+    if path.exists() and any(path.iterdir()):
+        raise already
     try:
         path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
+        fd = os.open(path / CLAIM_FILE, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        os.close(fd)
+    except FileExistsError:  # another process claimed it between the check and here
+        raise already from None
     except OSError as err:
         raise RunFolderError(f"cannot write the run folder {path}: {err.strerror}") from None
 
 
 def latest_run(run_dir: str | Path) -> Path:
-    """Most recently modified run folder (one that has a config.json) under ``run_dir``."""
-    runs = [p for p in Path(run_dir).glob("*/config.json")]
+    """Most recently modified run folder under ``run_dir`` that can be resumed: a
+    config.json and a checkpoint (a start aborted before its first checkpoint is not)."""
+    runs = [
+        p
+        for p in Path(run_dir).glob("*/config.json")
+        if checkpoints.latest_step(p.parent / "checkpoints") is not None
+    ]
     if not runs:
-        raise RunFolderError(f"no run to resume in {run_dir}/ (no */config.json)")
+        raise RunFolderError(
+            f"no run to resume in {run_dir}/ (no */config.json with a checkpoint)"
+        )
     return max(runs, key=lambda p: p.stat().st_mtime).parent
 
 

@@ -1,0 +1,252 @@
+"""Saved runs under a newcomer's mistakes (issue 17), through the command line: each
+mistake prints one line, and no byte of an earlier run changes (the folder is hashed
+before and after)."""
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import pytest
+
+TINY = [
+    "--num-envs", "4", "--rollout-length", "16", "--eval-episodes", "4",
+    "--value.minibatches", "2", "--value.epochs", "1",
+    "--policy-hidden", "16", "--value-hidden", "16",
+]  # fmt: skip
+
+
+def _env():
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.setdefault(
+        "JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "gmmil-jax-test-cache")
+    )
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    return env
+
+
+def cli(*args):
+    cmd = [sys.executable, "-m", "gmmil_jax.run", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=600)
+
+
+def errors(proc):
+    return [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+
+
+def digest(folder):
+    """One hash of every file's path and bytes under ``folder``."""
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(folder)).encode() + b"\0" + p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def done(tmp_path_factory):
+    """A finished 4-iteration true-reward run ``done`` (2 chunks)."""
+    root = tmp_path_factory.mktemp("runs")
+    proc = cli("--env", "cartpole", "--algo", "true-reward", "--iterations", "4",
+               "--chunk-size", "2", *TINY, "--run-dir", str(root), "--name", "done")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return root, proc
+
+
+def copy_of(done, tmp_path):
+    root, _ = done
+    shutil.copytree(root / "done", tmp_path / "done")
+    return tmp_path / "done"
+
+
+def test_a_run_ends_with_its_folder_and_the_plot_command(done):
+    root, proc = done
+    last = proc.stdout.strip().splitlines()[-1]
+    assert str(root / "done") in last and f"python -m gmmil_jax.plot {root / 'done'}" in last
+
+
+@pytest.mark.parametrize("name", ["../outside", "/tmp/absolute-run", "a/b", ".."])
+def test_names_stay_inside_the_run_dir(name, tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    proc = cli("--env", "cartpole", *TINY, "--run-dir", str(runs), "--name", name)
+    assert proc.returncode == 2 and len(errors(proc)) == 1, proc.stderr[-1500:]
+    assert "must be a plain folder name" in errors(proc)[0]
+    assert list(tmp_path.iterdir()) == [runs] and not any(runs.iterdir())
+    assert not os.path.exists("/tmp/absolute-run")
+
+
+def test_resume_name_outside_the_run_dir_is_refused(done, tmp_path):
+    folder = copy_of(done, tmp_path)
+    before = digest(tmp_path)
+    proc = cli("--resume", "../done", "--run-dir", str(tmp_path / "sub"))
+    assert proc.returncode == 2 and "must be a plain folder name" in errors(proc)[0]
+    assert digest(tmp_path) == before and folder.is_dir()
+
+
+def test_resuming_a_finished_run_changes_nothing(done, tmp_path):
+    folder = copy_of(done, tmp_path)
+    before = digest(folder)
+    proc = cli("--resume", "done", "--run-dir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    assert "is finished (4 of 4 iterations): nothing changed" in proc.stdout
+    assert digest(folder) == before
+
+
+@pytest.mark.parametrize(
+    "flags", [["--env", "acrobot"], ["--iterations", "8"], ["--num-envs", "8", "--seed", "3"]]
+)
+def test_flags_resume_cannot_honour_are_refused(flags, done, tmp_path):
+    folder = copy_of(done, tmp_path)
+    before = digest(folder)
+    proc = cli("--resume", "done", *flags, "--run-dir", str(tmp_path))
+    assert proc.returncode == 2 and len(errors(proc)) == 1, proc.stderr[-1500:]
+    line = errors(proc)[0]
+    assert "--resume continues done with the config it started with" in line
+    assert all(f in line for f in flags if f.startswith("--"))
+    assert digest(folder) == before
+
+
+def test_an_aborted_folder_without_checkpoint_is_not_a_resume_target(done, tmp_path):
+    folder = copy_of(done, tmp_path)
+    aborted = tmp_path / "aborted"
+    aborted.mkdir()
+    shutil.copy(folder / "config.json", aborted / "config.json")  # newer, no checkpoint
+    before = digest(tmp_path)
+    proc = cli("--resume", "--run-dir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    assert f"{folder} is finished" in proc.stdout  # the complete run, not the aborted one
+    assert digest(tmp_path) == before
+
+
+def test_a_second_start_of_the_same_name_fails_before_writing(tmp_path):
+    """Two processes, one name, seconds apart: the second fails, the first's folder
+    (config.json included) is the first's and the first run finishes."""
+    args = ["--env", "cartpole", "--algo", "true-reward", "--iterations", "2", *TINY,
+            "--run-dir", str(tmp_path), "--name", "same"]  # fmt: skip
+    first = subprocess.Popen(
+        [sys.executable, "-m", "gmmil_jax.run", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+    )  # fmt: skip
+    try:
+        deadline = time.time() + 300
+        while not (tmp_path / "same" / ".claimed").exists():
+            assert time.time() < deadline and first.poll() is None, first.communicate()
+            time.sleep(0.05)
+        second = cli(*args[:-4], "--num-envs", "8", *args[-4:])
+        assert second.returncode == 2 and "already exists" in errors(second)[0]
+    finally:
+        out, err = first.communicate(timeout=600)
+    assert first.returncode == 0, err[-1500:]
+    config = json.loads((tmp_path / "same" / "config.json").read_text())["config"]
+    assert config["num_envs"] == 4
+
+
+def test_an_expert_set_too_small_for_the_median_heuristic_is_refused(tmp_path):
+    proc = cli("--env", "cartpole", "--num-trajs", "1", "--subsample", "1000", *TINY,
+               "--run-dir", str(tmp_path))  # fmt: skip
+    assert proc.returncode == 2 and len(errors(proc)) == 1, proc.stderr[-1500:]
+    assert "median bandwidth needs at least 2" in errors(proc)[0]
+    assert not any(tmp_path.iterdir())
+
+
+def test_no_finished_episode_prints_a_dash_not_nan(tmp_path):
+    """Mountaincar's episodes last 200 steps: none ends within 2 × 16 steps."""
+    proc = cli("--env", "mountaincar", "--algo", "true-reward", "--iterations", "2",
+               "--chunk-size", "1", *TINY, "--run-dir", str(tmp_path))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    progress = [line for line in proc.stdout.splitlines() if " iter " in line]
+    assert progress and all("return –" in line and "nan" not in line for line in progress)
+
+
+def test_ctrl_c_is_answered_within_seconds_inside_a_compiled_chunk(tmp_path):
+    """SIGINT while hopper's first chunk compiles and runs (uncached, 16,000 MJX steps an
+    iteration: tens of seconds on a CPU with Python blocked in XLA, where a plain
+    KeyboardInterrupt waits for the chunk to end): the command ends within seconds with
+    exit 130 and one line, and the checkpoint of iteration 0 stays readable."""
+    args = ["--env", "hopper", "--algo", "true-reward", "--iterations", "1", "--num-envs", "32",
+            "--rollout-length", "500", "--eval-episodes", "1", "--run-dir", str(tmp_path),
+            "--name", "slow", "--compile-cache", "off"]  # fmt: skip
+    env = dict(_env(), PYTHONUNBUFFERED="1")
+    env.pop("JAX_COMPILATION_CACHE_DIR")  # compile for real
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gmmil_jax.run", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    for line in proc.stdout:  # printed after the initial checkpoint, before the chunk
+        if "training on the TRUE task reward" in line:
+            break
+    time.sleep(25.0)  # past tracing (Python), inside XLA's compilation or the chunk itself
+    assert proc.poll() is None, "finished before the signal: the test needs a slower chunk"
+    sent = time.time()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=600)
+    answered_s = time.time() - sent
+    assert proc.returncode == 130, err[-1500:]
+    assert answered_s < 10.0, answered_s
+    assert sum(line.startswith("interrupted:") for line in err.splitlines()) == 1, err[-1500:]
+    from gmmil_jax import checkpoints
+
+    assert checkpoints.latest_step(tmp_path / "slow" / "checkpoints") == 0
+
+
+def test_resume_honours_a_new_max_minutes(tmp_path):
+    """--max-minutes is the one flag a resume takes (it used to be dropped silently: the
+    run's own tiny budget stopped it again after one chunk)."""
+    first = cli("--env", "cartpole", "--algo", "true-reward", "--iterations", "6",
+                "--chunk-size", "2", *TINY, "--run-dir", str(tmp_path), "--name", "cut",
+                "--max-minutes", "1e-9")  # fmt: skip
+    assert first.returncode == 0 and "past --max-minutes" in first.stdout, first.stderr[-1500:]
+    resumed = cli("--resume", "cut", "--run-dir", str(tmp_path), "--max-minutes", "1000")
+    assert resumed.returncode == 0, resumed.stderr[-1500:]
+    assert "past --max-minutes" not in resumed.stdout
+    assert json.loads((tmp_path / "cut" / "summary.json").read_text())["iterations"] == 6
+
+
+def test_a_non_finite_bandwidth_or_mmd2_is_named_with_its_likely_cause():
+    """The NaN check after each chunk (``loop.first_bad_quantity``) looks at GMMIL's σ₁,
+    σ₂ and MMD² too: with one expert pair they were NaN on every line of a run that
+    exited 0."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from gmmil_jax.loop import first_bad_quantity
+
+    params = {"w": np.ones(3, np.float32)}
+    state = SimpleNamespace(policy_params=params, value=SimpleNamespace(params=params))
+    finite = dict(kl=np.zeros((2, 2)), learned_reward=np.zeros((2, 2)))
+    assert first_bad_quantity(state, dict(finite, sigma2=np.ones((2, 2)))) is None
+    bad = first_bad_quantity(state, dict(finite, sigma2=np.full((2, 2), np.nan)))
+    assert bad.startswith("metric 'sigma2'") and "median bandwidth" in bad
+    bad = first_bad_quantity(state, dict(finite, mmd2=np.array([[0.1, np.inf]])))
+    assert bad.startswith("metric 'mmd2'")
+
+
+@pytest.mark.parametrize("minutes", ["nan", "inf"])
+def test_a_non_finite_max_minutes_is_refused(minutes, done, tmp_path):
+    """``--max-minutes nan`` used to pass the check (nan <= 0 is False) and never stop."""
+    folder = copy_of(done, tmp_path)
+    before = digest(tmp_path)
+    proc = cli("--env", "cartpole", *TINY, "--run-dir", str(tmp_path), "--max-minutes", minutes)
+    assert proc.returncode == 2 and len(errors(proc)) == 1, proc.stderr[-1500:]
+    assert "--max-minutes must be positive and finite" in errors(proc)[0]
+    assert digest(tmp_path) == before and folder.is_dir()
+
+
+def test_a_small_trial_evaluates_on_proportionately_few_episodes(tmp_path):
+    """``--num-envs 4`` without ``--eval-episodes``: 4 evaluation episodes, not the
+    preset's 50 (the README's MuJoCo trial spent minutes on them); the progress line says
+    it, and an explicit ``--eval-episodes`` wins."""
+    base = ["--env", "cartpole", "--algo", "true-reward", "--iterations", "2", "--chunk-size",
+            "2", "--num-envs", "4", "--rollout-length", "16", "--run-dir", str(tmp_path)]  # fmt: skip
+    for extra, episodes in (([], 4), (["--eval-episodes", "6"], 6)):
+        proc = cli(*base, *extra)
+        assert proc.returncode == 0, proc.stderr[-1500:]
+        progress = [line for line in proc.stdout.splitlines() if " iter " in line]
+        assert f"[{episodes} eval episodes]" in progress[-1], progress
