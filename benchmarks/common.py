@@ -36,6 +36,22 @@ def best_time(fn: Callable, *args: Any, repeats: int = 3) -> float:
     return best
 
 
+def best_cpu_time(fn: Callable, *args: Any, repeats: int = 3) -> float:
+    """Best process CPU seconds (all threads) of ``repeats`` calls, after a warm-up call.
+
+    On a machine shared with other jobs the wall time of a call swings with their load;
+    the CPU time this process spends is much steadier, so ratios of two host-side loops
+    (the C backend against bare ``mujoco.rollout``) are read from it.
+    """
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.process_time()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.process_time() - t)
+    return best
+
+
 def compile_timed(fn: Callable, *args: Any) -> tuple[Any, float]:
     """``(jax.jit(fn) compiled for args, compile seconds)``."""
     t = time.perf_counter()

@@ -43,7 +43,7 @@ import time
 import jax
 import mujoco
 import numpy as np
-from common import best_time, compile_timed, result_path
+from common import best_cpu_time, best_time, compile_timed, result_path
 from mujoco import mjx, rollout
 
 from gmmil_jax import envs
@@ -177,6 +177,11 @@ def time_job(job: dict, repeats: int) -> dict:
         ours_over_raw=t_raw / t_ours,
     )
     row[raw_name] = dict(compile_s=job["raw_compile_s"], seconds=t_raw, steps_per_s=steps / t_raw)
+    if job["backend"] == "mujoco":  # both host loops: their CPU time is the steadier measure
+        c_ours = best_cpu_time(job["ours_compiled"], *job["ours"][1], repeats=repeats)
+        c_raw = best_cpu_time(job["raw_compiled"], *job["raw"][1], repeats=repeats)
+        row["ours"]["cpu_s"], row[raw_name]["cpu_s"] = c_ours, c_raw
+        row["ours_over_raw_cpu"] = c_raw / c_ours
     if "candidate_contacts" in job:
         row["candidate_contacts"] = job["candidate_contacts"]
     return row
@@ -271,8 +276,9 @@ def main() -> None:
                     f"{task:<12} B={r['num_envs']:<6} {r['backend']:<6} {r['physics']:<9} "
                     f"ours {r['ours']['steps_per_s']:>12,.0f} steps/s   "
                     f"{label} {r[raw_name]['steps_per_s']:>12,.0f} steps/s   "
-                    f"ours/raw {r['ours_over_raw']:.2f}   "
-                    f"(compile {r['ours']['compile_s']:.1f} s / {r[raw_name]['compile_s']:.1f} s)",
+                    f"ours/raw {r['ours_over_raw']:.2f}"
+                    + (f" (CPU time {r['ours_over_raw_cpu']:.2f})   " if "ours_over_raw_cpu" in r else "   ")
+                    + f"(compile {r['ours']['compile_s']:.1f} s / {r[raw_name]['compile_s']:.1f} s)",
                     flush=True,
                 )
             row = merge_profiles(timed)
@@ -282,6 +288,7 @@ def main() -> None:
                 if {"mjx", "mujoco"} <= set(by_backend):
                     c, m = by_backend["mujoco"], by_backend["mjx"]
                     row["mujoco_over_rollout"] = c["ours_over_raw"]
+                    row["mujoco_over_rollout_cpu"] = c["ours_over_raw_cpu"]
                     row["mujoco_over_mjx"] = c["ours"]["steps_per_s"] / m["ours"]["steps_per_s"]
                     print(
                         f"{task:<12} B={b:<6} C backend: {row['mujoco_over_rollout']:.2f} of bare "

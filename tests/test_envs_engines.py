@@ -165,5 +165,37 @@ def test_unstable_simulation_is_one_clear_error(stepper):
     vec = bits.view(np.float64)
     vec[1 + task.nq + 2] = 1e30  # qvel[2]: huge velocity -> MuJoCo's BADQACC warning
     bad = state.replace(pipeline_state=state.pipeline_state.replace(state=jnp.asarray(bits)))
-    with pytest.raises(Exception, match="hopper: MuJoCo reports an unstable simulation in copies 0-0"):
+    with pytest.raises(Exception, match="hopper: MuJoCo reports an unstable simulation"):
         jax.block_until_ready(step(bad, jnp.zeros(3, jnp.float32)))
+
+
+@pytest.mark.parametrize("name", ["hopper", "humanoid"])
+def test_c_loop_equals_the_python_loop_bit_for_bit(name):
+    """The C loop over copies (cengine.c) makes the same MuJoCo calls as the Python loop."""
+    from gmmil_jax.envs import engines
+
+    if engines.native_loop() is None:
+        pytest.skip("no C compiler: the Python loop is the only one")
+    task = MUJOCO_TASKS[name](backend="mujoco")
+    native, python = (
+        CEngine(task.mj_model, name, task.frame_skip, task.host_fields, task.needs_cfrc_ext)
+        for _ in range(2)
+    )
+    python._native = None
+    assert native._native is not None
+    n = 37  # not a multiple of the thread count
+    keys = jax.random.split(jax.random.key(1), n)
+    q, v = (np.asarray(x) for x in jax.vmap(task.sample_qpos_qvel)(keys))
+    mask = np.arange(n) % 3 != 0
+    d_n, d_p = native._host_forward(mask, q, v), python._host_forward(mask, q, v)
+    for a, b in zip(jax.tree.leaves(d_n), jax.tree.leaves(d_p)):
+        np.testing.assert_array_equal(a, b)
+    state = np.asarray(native._host_forward(np.ones(n, bool), q, v).state)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        act = rng.uniform(task.spec.action_low, task.spec.action_high, (n, task.action_size))
+        act = act.astype(np.float32)
+        d_n, d_p = native._host_step(state, act), python._host_step(state, act)
+        for a, b in zip(jax.tree.leaves(d_n), jax.tree.leaves(d_p)):
+            np.testing.assert_array_equal(a, b)
+        state = np.asarray(d_n.state)

@@ -26,6 +26,12 @@ last evaluation, exactly as gymnasium reads them). So a trajectory on this backe
 gymnasium's trajectory to float64 round-off (``tests/test_envs_engines.py``), and runs,
 checkpoints and ``vmap`` treat the state like any other array.
 
+The loop over copies runs in C where a C compiler is found (``cengine.c``, built on first
+use against the installed ``mujoco`` wheel's headers and library, cached under
+``~/.cache/gmmil_jax/cengine``; the same MuJoCo calls in the same order as the Python
+loop, which stays as the fallback and as the reference it is tested against).
+``GMMIL_CENGINE=python`` forces the Python loop.
+
 Resets go through the host only for the copies that need one: ``reset_if(key, done)``
 samples ``(qpos, qvel)`` in JAX and runs ``mj_resetData`` + ``mj_forward`` on the rows
 where ``done`` (gymnasium's ``reset``), leaving zeros elsewhere (``BatchedEnv`` keeps the
@@ -37,9 +43,14 @@ fails and the host loop stops with its last checkpoint.
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
 import os
+import subprocess
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Sequence
 
 import flax.struct
@@ -76,6 +87,53 @@ _UNSTABLE = {
 
 class PhysicsError(RuntimeError):
     """MuJoCo reported an unstable simulation (NaN, Inf or huge accelerations)."""
+
+
+_NATIVE: list = []  # [ctypes function or None], filled on first use
+
+
+def native_loop():
+    """The C loop over copies (``cengine.c``), built once per source and MuJoCo version;
+    ``None`` (with one warning) where no C compiler works, or with ``GMMIL_CENGINE=python``."""
+    if _NATIVE:
+        return _NATIVE[0]
+    fn = None
+    if os.environ.get("GMMIL_CENGINE", "").lower() != "python":
+        try:
+            fn = _build_native()
+        except (OSError, subprocess.CalledProcessError, StopIteration) as err:
+            detail = getattr(err, "stderr", b"") or b""
+            warnings.warn(
+                "gmmil_jax: the C loop of the 'mujoco' backend could not be built "
+                f"({type(err).__name__}: {detail.decode(errors='replace').strip()[:200] or err}); "
+                "stepping the copies from Python instead (slower for small models)",
+                stacklevel=2,
+            )
+    _NATIVE.append(fn)
+    return fn
+
+
+def _build_native():
+    src = Path(__file__).with_name("cengine.c")
+    root = Path(mujoco.__file__).parent
+    lib = next(p for p in sorted(root.iterdir()) if p.name.startswith("libmujoco."))
+    key = hashlib.sha256(
+        src.read_bytes() + mujoco.__version__.encode() + str(lib).encode()
+    ).hexdigest()[:16]
+    cache = Path(os.environ.get("GMMIL_CACHE", Path.home() / ".cache" / "gmmil_jax"))
+    so = cache / "cengine" / f"cengine-{key}.so"
+    if not so.exists():
+        so.parent.mkdir(parents=True, exist_ok=True)
+        tmp = so.with_name(f"{so.name}.{os.getpid()}.tmp")
+        cmd = [os.environ.get("CC", "cc"), "-O2", "-shared", "-fPIC", "-I", str(root / "include")]
+        cmd += [str(src), "-o", str(tmp), str(lib), f"-Wl,-rpath,{root}", "-lpthread"]
+        subprocess.run(cmd, check=True, capture_output=True)
+        os.replace(tmp, so)  # atomic: concurrent builders never load a half-written file
+    fn = ctypes.CDLL(str(so)).gmmil_batch
+    p, i, l = ctypes.c_void_p, ctypes.c_int, ctypes.c_long
+    fn.argtypes = [p, p, i, l, i, i, i, i, i, p, p, p, p, p, p, p]
+    fn.restype = i
+    return fn
 
 
 def check_backend(backend: str) -> None:
@@ -160,6 +218,8 @@ class CEngine:
             f: _field_shape(model, f) if f in self.fields else (0,) for f in HOST_FIELDS
         }
         self._datas = [mujoco.MjData(model) for _ in range(self.num_threads)]
+        self._native = native_loop()
+        self._data_ptrs = (ctypes.c_void_p * self.num_threads)(*(d._address for d in self._datas))
         # Views onto each MjData's arrays, fetched once: per copy, a pybind attribute lookup
         # costs about as much as a small model's physics step.
         self._views = {
@@ -209,12 +269,40 @@ class CEngine:
         for f in futures:
             f.result()  # re-raises a thread's PhysicsError
 
+    def _call_native(self, out, mode, n, state=None, ctrl=None, mask=None, qpos=None, qvel=None):
+        """One ``gmmil_batch`` call (``cengine.c``) filling ``out``; raises on divergence."""
+
+        def ptr(a):
+            return None if a is None else a.ctypes.data
+
+        fields = (ctypes.c_void_p * len(HOST_FIELDS))(
+            *(ptr(out[f]) if f in self.fields else None for f in HOST_FIELDS)
+        )
+        with self._lock:
+            unstable = self._native(
+                self.model._address, self._data_ptrs, self.num_threads, n, mode,
+                self.frame_skip, int(self.rne_post_constraint), int(STATE_SPEC),
+                self.state_size, ptr(state), ptr(ctrl), ptr(mask), ptr(qpos), ptr(qvel),
+                ptr(out["state"]), fields,
+            )  # fmt: skip
+        if unstable:
+            raise PhysicsError(
+                f"{self.task}: MuJoCo reports an unstable simulation (NaN, Inf or huge values "
+                "in qpos, qvel or qacc) in a batch of "
+                f"{n} copies; the run stops here and keeps its last checkpoint. Lower the "
+                "policy's actions or check the model."
+            )
+
     def _host_forward(self, mask, qpos, qvel):
         batch = qpos.shape[:-1]
         mask = np.broadcast_to(np.asarray(mask, bool), batch).reshape(-1)
-        qpos = np.asarray(qpos, np.float64).reshape(-1, self.model.nq)
-        qvel = np.asarray(qvel, np.float64).reshape(-1, self.model.nv)
+        qpos = np.ascontiguousarray(qpos, np.float64).reshape(-1, self.model.nq)
+        qvel = np.ascontiguousarray(qvel, np.float64).reshape(-1, self.model.nv)
         out = self._empty(qpos.shape[0])
+        if self._native is not None:
+            mask8 = np.ascontiguousarray(mask, np.uint8)
+            self._call_native(out, 1, qpos.shape[0], mask=mask8, qpos=qpos, qvel=qvel)
+            return self._pack(out, batch)
         rows = np.flatnonzero(mask)
 
         def work(d, lo, hi):
@@ -232,8 +320,11 @@ class CEngine:
     def _host_step(self, state, action):
         batch = action.shape[:-1]
         state = np.ascontiguousarray(state).reshape(-1, 2 * self.state_size).view(np.float64)
-        action = np.asarray(action, np.float64).reshape(-1, self.model.nu)
+        action = np.ascontiguousarray(action, np.float64).reshape(-1, self.model.nu)
         out = self._empty(action.shape[0])
+        if self._native is not None:
+            self._call_native(out, 0, action.shape[0], state=state, ctrl=action)
+            return self._pack(out, batch)
         model, fs, spec, rne = self.model, self.frame_skip, STATE_SPEC, self.rne_post_constraint
         step, set_state = mujoco.mj_step, mujoco.mj_setState
 
