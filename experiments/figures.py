@@ -114,11 +114,14 @@ def make_fig1(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
             for a in drawn[task]
             if evaluation_table(selected[task][a]["entry"])[1] == "sampled"
         ]
-        if drawn[task]:
-            notes[task] += "; scored on the mode" if not sampled else (
-                f"; scored on samples: {', '.join(sampled)}"
-                + ("" if len(sampled) == len(drawn[task]) else ", the others on the mode")
-            )
+        mode = [STYLES[a]["label"] for a in drawn[task] if STYLES[a]["label"] not in sampled]
+        if drawn[task]:  # name the shorter list
+            if not sampled or not mode:
+                notes[task] += "; scored on the mode" if not sampled else "; scored on samples"
+            elif len(mode) <= len(sampled):
+                notes[task] += f"; on the mode: {', '.join(mode)}, the others on samples"
+            else:
+                notes[task] += f"; on samples: {', '.join(sampled)}, the others on the mode"
     fig, axes = figure_grid(len(selected), title, footer_lines(notes))
     for ax, (task, algos) in zip(axes, selected.items()):
         panel_axes(ax, task, "number of expert trajectories", "normalised return")
