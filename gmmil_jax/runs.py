@@ -130,11 +130,13 @@ def cpu_warning(config: TrainConfig) -> str | None:
     (``envs.mujoco.CPU_ENV_STEPS_PER_S``, random actions, 2-core machine); the policy
     update adds to it, so it is a lower bound.
     """
-    from gmmil_jax.envs.mujoco import CPU_ENV_STEPS_PER_S
+    from gmmil_jax.envs import resolve_backend
+    from gmmil_jax.envs.mujoco import CPU_ENV_STEPS_PER_S, CPU_ENV_STEPS_PER_S_C
 
     if jax.default_backend() != "cpu" or config.algo == "bc":
         return None
-    rate = CPU_ENV_STEPS_PER_S.get(config.env)
+    backend = resolve_backend(config.backend)
+    rate = (CPU_ENV_STEPS_PER_S_C if backend == "mujoco" else CPU_ENV_STEPS_PER_S).get(config.env)
     if rate is None:
         return None
     steps = config.iterations * config.batch_size * config.num_seeds
@@ -146,7 +148,8 @@ def cpu_warning(config: TrainConfig) -> str | None:
         physics = f" with faithful physics ('{config.physics}' is quicker: NOTES item 19)"
     return (
         f"{config.env} on a CPU-only machine: {steps:,} env steps take at least "
-        f"{hours:.1f} h here{physics} (measured {rate:,.0f} steps/s on a 2-core CPU); use a "
+        f"{hours:.1f} h here{physics} on {backend} (measured {rate:,.0f} steps/s on a 2-core "
+        "CPU); use a "
         "GPU, or fewer --iterations/--num-envs for a trial"
     )
 

@@ -117,6 +117,7 @@ __all__ = [
     "Ant",
     "BraxTask",
     "CPU_ENV_STEPS_PER_S",
+    "CPU_ENV_STEPS_PER_S_C",
     "FastPhysics",
     "HalfCheetah",
     "Hopper",
@@ -639,10 +640,19 @@ MUJOCO_TASKS: dict[str, type[_MujocoTask]] = {
     "humanoid": Humanoid,
 }
 
-# Env steps/s of ``envs.make(task, 128)`` under random actions on the 2-core CPU machine
-# this project is tested on (benchmarks/env_throughput.py --num-envs 128, JSON in
-# benchmarks/results/env-throughput-cpu-cpu.json; measured while other jobs ran, so
-# conservative). Used only for the warning before a long MuJoCo run on a CPU.
+# Env steps/s of ``envs.make(task, B)`` under random actions on the 2-core CPU machine this
+# project is tested on, per backend (benchmarks/env_throughput.py; measured while other
+# jobs ran, so conservative). Used only for the warning before a long MuJoCo run on a CPU.
+# C engine ('mujoco'), B = 1,000, machine loaded ~5x (env-throughput-backends-cpu-cpu.json):
+CPU_ENV_STEPS_PER_S_C: dict[str, float] = {
+    "reacher": 15000.0,
+    "halfcheetah": 10000.0,
+    "hopper": 4000.0,
+    "walker2d": 2850.0,
+    "ant": 1880.0,
+    "humanoid": 1100.0,
+}
+# MJX, B = 128 (env-throughput-cpu-cpu.json):
 CPU_ENV_STEPS_PER_S: dict[str, float] = {
     "reacher": 6395.0,
     "halfcheetah": 303.0,
