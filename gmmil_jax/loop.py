@@ -353,6 +353,7 @@ def train(
     max_minutes: float | None = None,
     warm_start: Callable[[TrainState], TrainState] | None = None,
     stop_by: float | None = None,
+    iterations: int | None = None,
 ) -> TrainResult:
     """Train ``config.num_seeds`` runs to ``config.iterations``, resumably.
 
@@ -369,10 +370,21 @@ def train(
     ``WARM_START_FIELDS``). ``stop_by`` (a ``time.time()`` moment, compilation and
     everything else included) ends training at the last chunk boundary before it, as
     ``max_minutes`` does for training time alone; the result is saved as usual.
+    ``iterations`` (with ``resume``) extends a run to more iterations than it was started
+    with (never fewer); its config.json then records the new target.
     """
+    extended_from = None
     if resume is not None:
         path = Path(resume)
         config = runs.load_run_config(path)  # a run continues with the config it started with
+        if iterations is not None and iterations != config.iterations:
+            if iterations < config.iterations:
+                raise ValueError(
+                    f"--iterations {iterations} is below the {config.iterations} {path.name} "
+                    "was started with; a resume only extends a run"
+                )
+            extended_from = config.iterations
+            config = dataclasses.replace(config, iterations=iterations)
     else:
         path = None
     if max_minutes is not None:
@@ -408,6 +420,19 @@ def train(
     if resume is not None:
         start_iter, state = checkpoints.restore(ckpt_dir, to_host(state))
         state = trainer.place(state)
+        if extended_from is not None:
+            if start_iter % trainer.chunk_size:
+                raise ValueError(
+                    f"--iterations {config.iterations} splits into chunks of "
+                    f"{trainer.chunk_size}, which iteration {start_iter} of {path.name} does not "
+                    "end; choose a multiple of its --chunk-size"
+                )
+            if main:
+                meta = json.loads((path / "config.json").read_text())
+                meta["config"]["iterations"] = config.iterations
+                meta.setdefault("extended_from", []).append(extended_from)
+                (path / "config.json").write_text(json.dumps(meta, indent=2))
+            log(f"extending {path} from {extended_from} to {config.iterations} iterations")
         finished = start_iter >= config.iterations and (path / "summary.json").is_file()
         if main and not finished:
             runs.truncate_metrics(path / "metrics.jsonl", start_iter)

@@ -2,8 +2,10 @@
 
 Every option comes from the fields of ``gmmil_jax.config.TrainConfig`` (``--help``
 lists them with their docstrings). The task's preset is applied first, then the flags.
-``--resume [NAME]`` continues a run (the newest one under ``--run-dir`` if no name)
-from its last checkpoint, with the config it was started with.
+``--resume [NAME]`` continues a run (the newest resumable one under ``--run-dir`` if no
+name) from its last checkpoint, with the config it was started with: a finished run is
+left as it is, ``--max-minutes`` and a larger ``--iterations`` apply, other flags are
+refused. Ctrl-C ends the command within seconds at any point (``answer_ctrl_c``).
 
 ``--distributed`` joins the processes of a multi-host job (``jax.distributed``; see
 ``gmmil_jax.distributed``) before anything else touches JAX: one such command per host,
@@ -65,8 +67,9 @@ NOT_CONFIG = {
     "distributed_timeout",
 }
 """The command's own options (``build_parser``); every other one is a config field."""
-RESUMABLE = {"run_dir", "max_minutes"}
-"""Config flags ``--resume`` honours: where the runs are, and the wall budget."""
+RESUMABLE = {"run_dir", "max_minutes", "iterations"}
+"""Config flags ``--resume`` honours: where the runs are, the wall budget, and a larger
+``--iterations`` (the run is extended)."""
 
 DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "gmmil_jax" / "xla"
 
@@ -213,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
                 flags = ", ".join("--" + d.replace("_", "-") for d in ignored)
                 raise ValueError(
                     f"--resume continues {resume.name} with the config it started with; drop "
-                    f"{flags} (only --max-minutes may change), or start a new --name"
+                    f"{flags} (only --max-minutes and a larger --iterations may change), or "
+                    "start a new --name"
                 )
         else:
             task = getattr(args, "env", TrainConfig.env)
@@ -238,8 +242,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             # The demonstrations are resolved here: dataset errors surface before any write.
             expert = expert_data_for(config) if config.algo != "true-reward" else None
-            minutes = getattr(args, "max_minutes", None)  # the one setting a resume may change
-            train(config, resume=resume, expert=expert, max_minutes=minutes)
+            minutes = getattr(args, "max_minutes", None)  # what a resume may change
+            more = getattr(args, "iterations", None) if resume is not None else None
+            train(config, resume=resume, expert=expert, max_minutes=minutes, iterations=more)
     except (
         ValueError,
         RunFolderError,

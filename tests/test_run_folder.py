@@ -99,7 +99,7 @@ def test_resuming_a_finished_run_changes_nothing(done, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "flags", [["--env", "acrobot"], ["--iterations", "8"], ["--num-envs", "8", "--seed", "3"]]
+    "flags", [["--env", "acrobot"], ["--rollout-length", "32"], ["--num-envs", "8", "--seed", "3"]]
 )
 def test_flags_resume_cannot_honour_are_refused(flags, done, tmp_path):
     folder = copy_of(done, tmp_path)
@@ -250,3 +250,19 @@ def test_a_small_trial_evaluates_on_proportionately_few_episodes(tmp_path):
         assert proc.returncode == 0, proc.stderr[-1500:]
         progress = [line for line in proc.stdout.splitlines() if " iter " in line]
         assert f"[{episodes} eval episodes]" in progress[-1], progress
+
+
+def test_resume_with_a_larger_iterations_extends_the_run_and_says_so(done, tmp_path):
+    folder = copy_of(done, tmp_path)
+    before = digest(folder)
+    fewer = cli("--resume", "done", "--iterations", "2", "--run-dir", str(tmp_path))
+    assert fewer.returncode == 2 and "a resume only extends a run" in errors(fewer)[0]
+    assert digest(folder) == before
+    proc = cli("--resume", "done", "--iterations", "8", "--run-dir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-1500:]
+    assert f"extending {folder} from 4 to 8 iterations" in proc.stdout
+    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == list(range(1, 9))
+    meta = json.loads((folder / "config.json").read_text())
+    assert meta["config"]["iterations"] == 8 and meta["extended_from"] == [4]
+    assert json.loads((folder / "summary.json").read_text())["iterations"] == 8
