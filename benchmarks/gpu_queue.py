@@ -22,8 +22,12 @@ hold's start (``QUEUE_BUDGET_S``, default 1400 s: three ~9-minute device calls o
 (d) ``fig2:hopper`` (GAIL's discriminator learning rates at 25 trajectories) and
     ``fig4:<task>`` (GMMIL-IS, GAIL-IS on hopper and halfcheetah).
 (e) ``peer``: benchmarks/gpu_peer.sh (needs .gpu/peerwhl from peer_wheels.sh).
+(f) ``headline``: ``python -m gmmil_jax.run --env humanoid`` (GMMIL, 240 trajectories),
+    once the humanoid expert is at its target.
+After (b), experiments/budget.py turns the measured throughput into each item's device
+minutes (bench/budget.md).
 
-``pack`` tars each group of finished pieces (experts, bench, sweep, figs, peer) into
+``pack`` tars each group of finished pieces (experts, bench, sweep, figs, extra) into
 ``<out>/<group>.tar.gz`` (at most 16 MiB each; sweep checkpoints too large to fit stay
 behind), and copies ``queue.log`` and ``queue.json`` (every item's state, wall time and
 the environment: device, jax version, commit). Carried back in ``.gpu/state/``, those
@@ -52,7 +56,7 @@ TARGETS = dict(
 )  # fmt: skip
 MUJOCO = ("hopper", "halfcheetah", "walker2d", "reacher", "ant", "humanoid")
 FIG1_ALGOS = ("gmmil", "gail", "gail-ent", "fem", "gtal", "bc")
-GROUPS = ("experts", "bench", "sweep", "figs", "peer")
+GROUPS = ("experts", "bench", "sweep", "figs", "extra")
 MAX_FILE = 16 * 2**20  # what one file back from $OUT may weigh
 DEMOS_KEPT = 8 * 2**20  # larger demonstration sets stay behind (their recipe is in expert.json)
 
@@ -92,6 +96,8 @@ def profile(name: str, work: Path) -> dict:
             fig2=("hopper", ["--sizes", "25", "--algos", "gail-lr0.001", "gail-lr0.1"]),
             fig4=(("hopper", "halfcheetah"), ["--algos", "gmmil-is", "gail-is"]),
             peer=True,
+            headline=("humanoid", ["--algo", "gmmil", "--num-trajs", "240"], 25.0,
+                      TARGETS["humanoid"]),  # fmt: skip
         )
     if name == "toy":  # classic control, a few iterations: every path, in minutes on a CPU
         small = ["--config", "num_envs=4", "rollout_length=20", "eval_episodes=2"]
@@ -126,6 +132,9 @@ def profile(name: str, work: Path) -> dict:
             fig2=None,
             fig4=None,
             peer=False,
+            headline=("cartpole", ["--algo", "gmmil", "--num-trajs", "4", "--iterations", "2",
+                                   "--chunk-size", "1", "--num-envs", "4", "--rollout-length",
+                                   "20", "--eval-episodes", "2"], 2.0, None),  # fmt: skip
         )
     raise SystemExit(f"unknown QUEUE_PROFILE {name!r} (gpu or toy)")
 
@@ -322,6 +331,17 @@ class Queue:
             if rc == 0:
                 self.mark_done("bench", name, wall_s=time.time() - t)
             self.record(item, "done" if rc == 0 else f"rc {rc}", t)
+        # Issue 19.4: each item's device minutes from what was measured (a CPU script).
+        files = sorted(map(str, self.work.glob("bench/env-throughput-*.json")))
+        files += sorted(map(str, self.work.glob("bench/witness-*.json")))
+        both = any("env-throughput" in f for f in files) and any("witness" in f for f in files)
+        if both and not self.done_marker("bench", "budget").exists():
+            t = time.time()
+            rc = self.call(["experiments/budget.py", *files], 60, self.work / "bench" / "budget.md",
+                           JAX_PLATFORMS="cpu")  # fmt: skip
+            if rc == 0:
+                self.mark_done("bench", "budget")
+            self.record("bench:budget", "done" if rc == 0 else f"rc {rc}", t)
 
     # -- (c), (d) sweeps -------------------------------------------------------------
     def sweep(self, item: str, group: str, task: str, args: list[str]) -> None:
@@ -364,22 +384,47 @@ class Queue:
             self.mark_done(group, key, wall_s=time.time() - t)
         self.record(item, "done" if rc == 0 and complete else f"rc {rc}, partial", t)
 
-    # -- (e) the peer ---------------------------------------------------------------------
+    # -- (e) the peer, (f) the headline run -----------------------------------------------
     def peer(self) -> None:
-        if self.done_marker("peer", "peer").exists() or self.left() < 300:
+        if self.done_marker("extra", "peer").exists() or self.left() < 300:
             self.record("peer", "done earlier" if self.left() >= 300 else "no time", time.time())
             return
         if not (self.src / ".peerwhl").is_dir():
             self.record("peer", "no .gpu/peerwhl carried", time.time())
             return
         t = time.time()
-        out = self.work / "peer"
+        out = self.work / "extra" / "peer"
         out.mkdir(parents=True, exist_ok=True)
         rc = self.call(["bash", "benchmarks/gpu_peer.sh"], self.left() - 20, out / "call.log",
                        OUT=str(out), CALL_SECONDS=str(int(min(570, self.left() - 30))))  # fmt: skip
         if rc == 0:
-            self.mark_done("peer", "peer")
+            self.mark_done("extra", "peer")
         self.record("peer", "done" if rc == 0 else f"rc {rc}", t)
+
+    def headline(self) -> None:
+        """``python -m gmmil_jax.run`` on one task (humanoid: GMMIL, 240 trajectories), its
+        run folder (metrics per chunk with wall and compile time) under extra/headline."""
+        task, args, cap, needs = self.p["headline"]  # needs: the expert's least return
+        if self.done_marker("extra", "headline").exists():
+            self.log("headline: done in an earlier hold, skipped")
+            return
+        expert = self.expert_return(self.src / "gmmil_jax" / "experts" / task)
+        if expert is None or (needs is not None and expert < needs):
+            self.record("headline", f"no {task} expert at its target", time.time())
+            return
+        minutes = min(cap, (self.left() - 90) / 60)
+        if minutes < 2 and cap >= 2:
+            self.record("headline", "no time", time.time())
+            return
+        t = time.time()
+        out = self.work / "extra" / "headline"
+        argv = [sys.executable, "-m", "gmmil_jax.run", "--env", task, *args,
+                "--max-minutes", f"{minutes:.2f}", "--run-dir", str(out)]  # fmt: skip
+        rc = self.call(argv, self.left() - 20, out / "run.log",
+                       XLA_PYTHON_CLIENT_MEM_FRACTION="0.75")  # fmt: skip
+        if rc == 0:
+            self.mark_done("extra", "headline", wall_s=time.time() - t)
+        self.record("headline", "done" if rc == 0 else f"rc {rc}", t)
 
     def environment(self) -> None:
         out = subprocess.run(
@@ -416,6 +461,7 @@ class Queue:
                 self.sweep(f"fig4:{task}", "figs", task, [*self.p["sweep_args"], *args])
         if self.p["peer"]:
             self.peer()
+        self.headline()
         self.log("queue done")
 
 

@@ -68,7 +68,8 @@ def test_queue_dry_run_start_wait_cut_resume(tmp_path):
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
     env = dict(
         os.environ, PATH=path, QUEUE_PROFILE="toy", QUEUE_SKIP_WHEELS="1",
-        QUEUE_GPU_DIR=str(gpu), QUEUE_TOY_BENCH="witness", QUEUE_TOY_ALGOS="bc",
+        QUEUE_GPU_DIR=str(gpu), QUEUE_TOY_ALGOS="bc",
+        QUEUE_TOY_BENCH=os.environ.get("QUEUE_TOY_BENCH", "witness"),
         QUEUE_WAIT_S="500", JAX_PLATFORMS="cpu",
     )  # fmt: skip
     env.pop("GMMIL_COMMIT", None)
@@ -119,11 +120,15 @@ def test_queue_dry_run_start_wait_cut_resume(tmp_path):
         sweep = json.load(t.extractfile("sweep/sweep-cartpole/cartpole.json"))
     assert sweep["algorithms"]["bc"]["complete"]
     assert sweep["environment"]["commit"] == commit
+    extra = _members(tmp_path / "out2" / "extra.tar.gz")  # the headline run's folder
+    assert "extra/done/headline" in extra
+    assert any(m.startswith("extra/headline/") and m.endswith("summary.json") for m in extra)
 
     # Hold 3, nothing left but the expert (left out here): every finished item is skipped.
     _hold(env, root, tmp_path / "out3", state, QUEUE_EXPERTS="")
     qlog = (tmp_path / "out3" / "queue.log").read_text()
     assert "bench:witness: done in an earlier hold, skipped" in qlog
     assert "sweep:cartpole: done in an earlier hold, skipped" in qlog
+    assert "headline: done in an earlier hold, skipped" in qlog
     status3 = json.loads((tmp_path / "out3" / "queue.json").read_text())
     assert [i["item"] for i in status3["items"]] == ["experts"]  # "nothing to train"
