@@ -119,7 +119,7 @@ MIN_DEMOS = {"humanoid": 240}
 @pytest.mark.parametrize("task", MUJOCO)
 def test_mujoco_expert_record_and_demos(task):
     if task not in shipped():
-        pytest.skip(f"no {task} expert shipped yet (trained on the GPU: benchmarks/gpu_experts.sh)")
+        pytest.skip(f"no {task} expert shipped yet (benchmarks/cpu_experts.sh or gpu_queue.sh)")
     import jax
 
     expert = load_expert(task)
@@ -127,7 +127,11 @@ def test_mujoco_expert_record_and_demos(task):
     assert info["physics_profile"] == "faithful"
     assert info["eval_return"]["mean"] > info["random_return"]["mean"]
     assert info["eval_return"]["episodes"] >= 50 and info["random_return"]["episodes"] >= 100
-    assert info["environment"]["device"].startswith("gpu")
+    # trained on a GPU (MJX) or on a CPU, where the 'auto' backend is MuJoCo's C engine
+    device = info["environment"]["device"]
+    assert device.startswith(("gpu", "cpu"))
+    if device.startswith("cpu"):
+        assert info["train_config"].get("backend", "auto") in ("auto", "mujoco")
     rec = info["demos"]
     assert rec["num_trajectories"] >= MIN_DEMOS.get(task, 25)
     # the policy acts on the task's observations
