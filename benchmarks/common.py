@@ -25,31 +25,28 @@ def script_parser(doc: str) -> argparse.ArgumentParser:
     return p
 
 
-def best_time(fn: Callable, *args: Any, repeats: int = 3) -> float:
-    """Best wall seconds of ``repeats`` calls of ``fn(*args)``, after one warm-up call."""
+def best_time(
+    fn: Callable, *args: Any, repeats: int = 3, clock: Callable[[], float] = time.perf_counter
+) -> float:
+    """Best seconds of ``repeats`` calls of ``fn(*args)`` on ``clock`` (wall time by
+    default), after one warm-up call."""
     jax.block_until_ready(fn(*args))
     best = float("inf")
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return best
 
 
 def best_cpu_time(fn: Callable, *args: Any, repeats: int = 3) -> float:
-    """Best process CPU seconds (all threads) of ``repeats`` calls, after a warm-up call.
+    """``best_time`` in process CPU seconds (all threads).
 
     On a machine shared with other jobs the wall time of a call swings with their load;
     the CPU time this process spends is much steadier, so ratios of two host-side loops
     (the C backend against bare ``mujoco.rollout``) are read from it.
     """
-    jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.process_time()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.process_time() - t)
-    return best
+    return best_time(fn, *args, repeats=repeats, clock=time.process_time)
 
 
 def compile_timed(fn: Callable, *args: Any) -> tuple[Any, float]:

@@ -14,9 +14,6 @@ model is switched to Newton, as our task's is (``gmmil_jax.envs.mujoco``).
 
 from __future__ import annotations
 
-import warnings
-
-import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -24,32 +21,15 @@ import numpy as np
 import pytest
 
 from gmmil_jax import envs
-from gmmil_jax.envs.engines import STATE_SPEC, CEngine, HostData
+from gmmil_jax.envs.engines import STATE_SPEC, CEngine
 from gmmil_jax.envs.mujoco import MUJOCO_TASKS
+from test_envs_mujoco import GYM_IDS, _gym_env  # the same gymnasium twins as the MJX tests
 
-GYM_IDS = {
-    "reacher": "Reacher-v4",
-    "halfcheetah": "HalfCheetah-v4",
-    "hopper": "Hopper-v4",
-    "walker2d": "Walker2d-v4",
-    "ant": "Ant-v4",
-    "humanoid": "Humanoid-v4",
-}
 TASKS = list(GYM_IDS)
 STEPS = 200
 # |Δx| / dt in float32: positions of O(1-10) m rounded to ~1e-6 m, divided by dt >= 0.008 s
 REWARD_ATOL = {"reacher": 1e-5, "halfcheetah": 1e-3, "hopper": 1e-3, "walker2d": 1e-3,
                "ant": 1e-3, "humanoid": 2e-3}
-
-
-def _gym_env(name):
-    kwargs = {"use_contact_forces": True} if name == "ant" else {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        env = gym.make(GYM_IDS[name], **kwargs).unwrapped
-    if name == "humanoid":
-        env.model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    return env
 
 
 def _gym_state(genv) -> np.ndarray:
