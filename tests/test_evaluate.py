@@ -18,17 +18,9 @@ from gmmil_jax.loop import train
 def reacher_run(tmp_path_factory):
     """A tiny reacher run trained on the C engine (true reward, 1 iteration, 2 seeds)."""
     root = tmp_path_factory.mktemp("runs")
+    tiny = dict(num_seeds=2, num_envs=4, rollout_length=10, iterations=1, eval_episodes=2)
     config = preset(
-        "reacher",
-        algo="true-reward",
-        backend="mujoco",
-        num_seeds=2,
-        num_envs=4,
-        rollout_length=10,
-        iterations=1,
-        eval_episodes=2,
-        run_dir=str(root),
-        name="tiny",
+        "reacher", algo="true-reward", backend="mujoco", run_dir=str(root), name="tiny", **tiny
     )
     result = train(config, log=lambda line: None)
     assert result.summary["backend"] == "mujoco"

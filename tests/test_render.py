@@ -141,13 +141,17 @@ def test_mp4_or_frames_folder(tmp_path):
 def test_bad_gl_setting_is_one_clear_line(tmp_path):
     """``MUJOCO_GL`` that would crash ``import mujoco``: one line before MuJoCo is imported."""
     env = dict(os.environ, JAX_PLATFORMS="cpu", MUJOCO_GL="nonsense")
-    proc = subprocess.run(
-        [sys.executable, "-m", "gmmil_jax.render", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
+
+    def render_cli():
+        return subprocess.run(
+            [sys.executable, "-m", "gmmil_jax.render", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+
+    proc = render_cli()
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "error: cannot render: MUJOCO_GL=nonsense is not a MuJoCo OpenGL platform; "
@@ -155,13 +159,7 @@ def test_bad_gl_setting_is_one_clear_line(tmp_path):
     ]
     if ctypes.util.find_library("OSMesa") is None:
         env["MUJOCO_GL"] = "osmesa"
-        proc = subprocess.run(
-            [sys.executable, "-m", "gmmil_jax.render", str(tmp_path)],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=120,
-        )
+        proc = render_cli()
         assert proc.returncode == 2 and "apt install libosmesa6" in proc.stderr
 
 
