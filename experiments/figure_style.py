@@ -133,14 +133,15 @@ def not_run(ax: plt.Axes, what: str = "") -> None:
 
 
 def missing(ax: plt.Axes, names: Sequence[str]) -> None:
-    """Name, in a corner of a panel that has some data, the algorithms it lacks."""
+    """Name, at the right of a panel that has some data, the algorithms it lacks (mid-height:
+    learners sit near 1 or, early in training, near 0)."""
     if names:
         ax.text(
             0.98,
-            0.08,
+            0.45,
             f"{NOT_RUN}: " + ", ".join(label_of(n) for n in names),
             ha="right",
-            va="bottom",
+            va="center",
             color="0.35",
             fontsize=7.5,
             transform=ax.transAxes,
