@@ -191,7 +191,7 @@ def merge_profiles(rows: list[dict]) -> dict:
     """One row of a (task, batch) from its rows per profile (the first one on top)."""
     first = dict(rows[0])
     for other in rows[1:]:
-        if other["backend"] != first["backend"]:
+        if other.get("backend") != first.get("backend"):
             continue
         name = other["physics"]
         first.setdefault("by_physics", {})[name] = other

@@ -169,7 +169,9 @@ def test_ctrl_c_is_answered_within_seconds_inside_a_compiled_chunk(tmp_path):
     iteration: tens of seconds on a CPU with Python blocked in XLA, where a plain
     KeyboardInterrupt waits for the chunk to end): the command ends within seconds with
     exit 130 and one line, and the checkpoint of iteration 0 stays readable."""
-    args = ["--env", "hopper", "--algo", "true-reward", "--iterations", "1", "--num-envs", "32",
+    # --backend mjx: on a CPU 'auto' is the C engine, whose chunk ends in a second or two
+    args = ["--env", "hopper", "--backend", "mjx", "--algo", "true-reward", "--iterations", "1",
+            "--num-envs", "32",
             "--rollout-length", "500", "--eval-episodes", "1", "--run-dir", str(tmp_path),
             "--name", "slow", "--compile-cache", "off"]  # fmt: skip
     env = dict(_env(), PYTHONUNBUFFERED="1")

@@ -72,8 +72,11 @@ def test_runs_sharded_over_four_devices_match_one_device():
 
     for name in ("mmd2", "kl"):
         np.testing.assert_allclose(sharded[name], single[name], rtol=1e-5, atol=1e-7)
+    # one iteration: float32 sums in another order drift by up to ~4e-5 relative on the
+    # smallest weights (seen after issue 15's sigma2 and spread starts); a real error moves them
+    # by 1e-2 or more
     for a, b in zip(sharded["params"], single["params"]):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
     # Four iterations through CG and line searches: float32 sums in another order (one
     # run per device against four vmapped) drift by ~1e-6 absolute; a real error (runs
     # mixed up, a chunk on wrong shardings) moves these parameters by 1e-2 or more.
