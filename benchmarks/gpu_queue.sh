@@ -48,7 +48,7 @@ prepare)
   echo "$state" > "$gpu/commit_state"
   [ -d .peerwhl ] && [ "${PREPARE_PEER:-0}" = 1 ] && rm -rf "$gpu/peerwhl" && cp -r .peerwhl "$gpu/peerwhl"
   echo "snapshot of $(cat "$gpu/commit"); state: $(ls "$gpu/state" | tr '\n' ' ')"
-  du -sh "$gpu" .whl 2>/dev/null
+  du -sh "$gpu" .whl 2>/dev/null || true  # .whl is absent on CI and before device_wheels.sh
   ;;
 start)
   if [ -f "$root/pid" ] && kill -0 "$(cat "$root/pid")" 2>/dev/null; then
