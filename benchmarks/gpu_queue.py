@@ -24,6 +24,9 @@ hold's start (``QUEUE_BUDGET_S``, default 1400 s: three ~9-minute device calls o
 (e) ``peer``: benchmarks/gpu_peer.sh (needs .gpu/peerwhl from peer_wheels.sh).
 (f) ``headline``: ``python -m gmmil_jax.run --env humanoid`` (GMMIL, 240 trajectories),
     once the humanoid expert is at its target.
+(g) ``classic``: issue 15's classic rows re-run with the fixed sampler and scoring
+    (cartpole, acrobot, mountaincar; GMMIL, GAIL, GAIL λ = 1e-3, FEM, GTAL; 7 seeds, the
+    protocol's 300 iterations): only when ``QUEUE_ORDER`` names it.
 After (b), experiments/budget.py turns the measured throughput into each item's device
 minutes (bench/budget.md).
 
@@ -93,6 +96,11 @@ def profile(name: str, work: Path) -> dict:
                 "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
             ).split(),
             sweep_args=["--seeds", "3", "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split()],
+            classic=(
+                os.environ.get("QUEUE_CLASSIC", "cartpole acrobot mountaincar").split(),
+                ["--seeds", "7", "--algos",
+                 *os.environ.get("QUEUE_CLASSIC_ALGOS", "gmmil gail gail-ent fem gtal").split()],
+            ),  # fmt: skip
             fig2=("hopper", ["--sizes", "25", "--algos", "gail-lr0.001", "gail-lr0.1"]),
             fig4=(("hopper", "halfcheetah"), ["--algos", "gmmil-is", "gail-is"]),
             peer=True,
@@ -129,6 +137,8 @@ def profile(name: str, work: Path) -> dict:
             sweep_tasks=["cartpole"],
             sweep_args=["--seeds", "1", "--sizes", "1", "--iterations", "2", "--chunk-size",
                         "1", *small, "--algos", *algos],  # fmt: skip
+            classic=(["cartpole"], ["--seeds", "1", "--sizes", "1", "--iterations", "2",
+                                    "--chunk-size", "1", *small, "--algos", "fem"]),
             fig2=None,
             fig4=None,
             peer=False,
@@ -366,7 +376,8 @@ class Queue:
                 partial.unlink()
         if "--algos" not in args:
             args = [*args, "--algos", *FIG1_ALGOS]
-        minutes = (self.left() - 150) / 60
+        # QUEUE_SWEEP_RESERVE_S: seconds each sweep leaves for the steps after it
+        minutes = (self.left() - 150 - float(os.environ.get("QUEUE_SWEEP_RESERVE_S", "0"))) / 60
         argv = ["experiments/sweep.py", "--task", task, *args, "--out", str(out),
                 "--checkpoint-dir", str(self.work / group / "ckpt" / key),
                 "--max-minutes", f"{max(minutes, 0.5):.2f}"]  # fmt: skip
@@ -447,22 +458,59 @@ class Queue:
         self.log(f"queue starts: profile {self.status['profile']}, budget {self.budget:.0f} s, "
                  f"commit {self.status['commit']}")  # fmt: skip
         self.environment()
+        for step in order():
+            getattr(self, f"step_{step}")()
+        self.log("queue done")
+
+    # -- the steps, in the order QUEUE_ORDER names them ------------------------------------
+    def step_experts(self) -> None:
         self.experts()
         self.install_experts()
+
+    def step_bench(self) -> None:
         self.bench()
+
+    def step_sweep(self) -> None:
         for task in self.p["sweep_tasks"]:
             self.sweep(f"sweep:{task}", "sweep", task, self.p["sweep_args"])
+
+    def step_classic(self) -> None:
+        """Issue 15's classic rows (7 seeds, the protocol's iterations, no plateau rule)."""
+        tasks, args = self.p["classic"]
+        for task in tasks:
+            self.sweep(f"classic:{task}", "sweep", task, args)
+
+    def step_fig2(self) -> None:
         if self.p["fig2"]:
             task, args = self.p["fig2"]
             self.sweep(f"fig2:{task}", "figs", task, [*self.p["sweep_args"], *args])
+
+    def step_fig4(self) -> None:
         if self.p["fig4"]:
             tasks, args = self.p["fig4"]
             for task in tasks:
                 self.sweep(f"fig4:{task}", "figs", task, [*self.p["sweep_args"], *args])
+
+    def step_peer(self) -> None:
         if self.p["peer"]:
             self.peer()
+
+    def step_headline(self) -> None:
         self.headline()
-        self.log("queue done")
+
+
+STEPS = ("experts", "bench", "sweep", "fig2", "fig4", "peer", "headline", "classic")
+DEFAULT_ORDER = STEPS[:-1]  # issue 19's order; "classic" runs only when named
+
+
+def order() -> list[str]:
+    """The steps of this hold: ``QUEUE_ORDER`` (e.g. ``"sweep bench"``: Fig. 1 first, the
+    benchmarks in what is left), default ``DEFAULT_ORDER`` (issue 19's)."""
+    steps = os.environ.get("QUEUE_ORDER", " ".join(DEFAULT_ORDER)).split()
+    unknown = [s for s in steps if s not in STEPS]
+    if unknown:
+        raise SystemExit(f"QUEUE_ORDER: unknown step(s) {unknown}; choose from {' '.join(STEPS)}")
+    return steps
 
 
 def pack(root: Path, out: Path) -> list[str]:

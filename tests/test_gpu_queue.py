@@ -132,3 +132,36 @@ def test_queue_dry_run_start_wait_cut_resume(tmp_path):
     assert "headline: done in an earlier hold, skipped" in qlog
     status3 = json.loads((tmp_path / "out3" / "queue.json").read_text())
     assert [i["item"] for i in status3["items"]] == ["experts"]  # "nothing to train"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _git_ok(), reason="needs the repository's git history (git archive)")
+def test_queue_order_runs_the_named_steps_in_that_order(tmp_path):
+    """QUEUE_ORDER="classic sweep": issue 15's classic rows first, Fig. 1 after, nothing else
+    (no experts, benchmarks or headline); an unknown step name stops the queue with one line."""
+    gpu = tmp_path / "gpu"
+    (gpu / "state").mkdir(parents=True)
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
+    env = dict(
+        os.environ, PATH=path, QUEUE_PROFILE="toy", QUEUE_SKIP_WHEELS="1",
+        QUEUE_GPU_DIR=str(gpu), QUEUE_TOY_ALGOS="bc", QUEUE_WAIT_S="400", JAX_PLATFORMS="cpu",
+    )  # fmt: skip
+    env.pop("GMMIL_COMMIT", None)
+    _sh("prepare", env, "--overlay", *OVERLAY)
+    root, out = tmp_path / "root", tmp_path / "out"
+    log = _hold(env, root, out, gpu / "state", QUEUE_ORDER="classic sweep")
+    assert "queue done" in log
+    status = json.loads((out / "queue.json").read_text())
+    assert [i["item"] for i in status["items"]] == ["classic:cartpole", "sweep:cartpole"]
+    assert all(i["state"] == "done" for i in status["items"])
+    with tarfile.open(out / "sweep.tar.gz") as t:
+        names = t.getnames()
+        classic = json.load(t.extractfile("sweep/classic-cartpole/cartpole.json"))
+    assert "sweep/done/classic-cartpole" in names and "sweep/done/sweep-cartpole" in names
+    assert classic["algorithms"]["fem"]["complete"] and list(classic["algorithms"]) == ["fem"]
+    assert classic["seeds"] == [0]
+
+    _hold(env, root, tmp_path / "out2", gpu / "state", QUEUE_ORDER="classic bogus")
+    qlog = (tmp_path / "out2" / "queue.log").read_text()
+    assert "QUEUE_ORDER: unknown step(s) ['bogus']" in qlog
+    assert "classic:cartpole" not in qlog  # refused before any step ran
