@@ -146,30 +146,50 @@ def to_host(tree: Any) -> Any:
 LIKELY_CAUSE = {
     "sigma1": "too few distinct expert or policy pairs for a median bandwidth; raise "
     "--num-trajs, lower --subsample or fix --gmmil.bandwidths",
-    "mmd2": "a non-finite bandwidth or cost; see sigma1/sigma2 in metrics.jsonl",
+    "mmd2": "non-finite features or importance weights reached the kernel",
     "learned_reward": "the cost learner diverged; lower its learning rate",
+    "advantage_abs_max": "non-finite rewards or value predictions reached GAE",
     "value_loss": "non-finite rewards or returns reached the value fit",
 }
 """The likely cause named beside a non-finite metric (``first_bad_quantity``)."""
 LIKELY_CAUSE["sigma2"] = LIKELY_CAUSE["sigma1"]
+ZERO_BANDWIDTH_CAUSE = (
+    "the median distance is 0: the pairs it was taken over are all one point; use more "
+    "varied --demos, raise --num-trajs, lower --subsample or fix --gmmil.bandwidths"
+)
+"""The likely cause of a median bandwidth of 0 (exp(−d/0) is NaN at d = 0: every MMD² after)."""
+CHECKED_METRICS = (
+    "sigma1", "sigma2", "mmd2", "learned_reward", "advantage_abs_max", "value_loss", "kl",
+    "entropy",
+)  # fmt: skip
+"""Metrics the NaN check reads, in the order data flows through an iteration (bandwidths
+→ MMD² → reward → advantages → value fit → TRPO), so that the quantity named is the
+first one to go wrong, not one of its consequences (a σ₂ of 0 makes MMD², the reward,
+the advantages and then the value parameters NaN)."""
 
 
 def first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) -> str | None:
-    """Name of the first non-finite quantity among params, losses, the cost's bandwidths
-    and MMD², with its likely cause, else None.
+    """What went wrong first, with its likely cause, else None: a non-finite or zero
+    bandwidth, a non-finite MMD², reward, advantage, loss, KL or entropy
+    (``CHECKED_METRICS``, ``[S, K]`` each), then non-finite policy or value parameters.
 
     Only the parameters come to the host (not the environment state)."""
+    for name in CHECKED_METRICS:
+        if name not in metrics_host:
+            continue
+        values = np.asarray(metrics_host[name])
+        if not np.all(np.isfinite(values)):
+            cause = f" ({LIKELY_CAUSE[name]})" if name in LIKELY_CAUSE else ""
+            return f"non-finite metric '{name}'{cause}"
+        if name in ("sigma1", "sigma2") and not np.all(values > 0):
+            return f"bandwidth '{name}' of 0 ({ZERO_BANDWIDTH_CAUSE})"
     checks = {
         "policy parameters": to_host(state.policy_params),
         "value parameters": to_host(state.value.params),
     }
     for name, tree in checks.items():
         if not all(np.all(np.isfinite(x)) for x in jax.tree.leaves(tree)):
-            return name
-    for name in ("sigma1", "sigma2", "mmd2", "value_loss", "kl", "learned_reward", "entropy"):
-        if name in metrics_host and not np.all(np.isfinite(metrics_host[name])):
-            cause = f" ({LIKELY_CAUSE[name]})" if name in LIKELY_CAUSE else ""
-            return f"metric '{name}'{cause}"
+            return f"non-finite {name}"
     return None
 
 
@@ -189,9 +209,9 @@ def run_chunks(
     """Compile ``trainer.chunk`` for ``state``, then run chunks ``first_chunk ..
     iterations // chunk_size - 1``.
 
-    After each chunk: the NaN check (``check_finite``: parameters and losses; raises
-    ``TrainingDivergedError`` naming the quantity and the iterations), an evaluation
-    after every ``eval_every``-th chunk (0: none) and after the last one, with
+    After each chunk: the NaN check (``check_finite``: ``first_bad_quantity``; raises
+    ``TrainingDivergedError`` naming the quantity, its likely cause and the iterations),
+    an evaluation after every ``eval_every``-th chunk (0: none) and after the last one, with
     ``eval_keys(chunk, iteration) -> [S, 2]``, the hooks in order, then the deadlines.
     ``compile_evaluation`` compiles the evaluation before the first chunk (its first
     call is then not slower than the others; the seconds go to ``compile_s``).
@@ -218,7 +238,7 @@ def run_chunks(
             bad = first_bad_quantity(state, metrics)
             if bad is not None:
                 raise TrainingDivergedError(
-                    f"non-finite {bad} in iterations {it - trainer.chunk_size + 1}..{it}"
+                    f"{bad} in iterations {it - trainer.chunk_size + 1}..{it}"
                 )
         last = c == num_chunks - 1
         eval_returns = eval_det = None

@@ -261,6 +261,8 @@ class Trainer:
                 step_fraction=tm.step_fraction,
                 entropy=tm.entropy,
                 value_loss=value_loss,
+                # Max |Â| of the advantages this step used: NaN if any is (the NaN check)
+                advantage_abs_max=jnp.max(jnp.abs(adv)),
                 is_weight_max=jnp.max(weights),
                 is_weight_min=jnp.min(weights),
                 **cost_metrics,
@@ -275,6 +277,8 @@ class Trainer:
             for k, v in per_update.items()
         }
         metrics["accepted"] = jnp.mean(per_update["accepted"])
+        # Over every update: a non-finite advantage in any of them reaches the NaN check
+        metrics["advantage_abs_max"] = jnp.max(per_update["advantage_abs_max"])
         return state.replace(policy_params=params, value=vstate), metrics
 
     def iteration_one(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:

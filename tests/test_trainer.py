@@ -104,6 +104,33 @@ def test_nan_stops_training_and_keeps_last_checkpoint(tmp_path):
     assert (tmp_path / "nan" / "checkpoints" / "0").is_dir()
 
 
+def test_non_finite_advantages_are_a_metric_the_nan_check_names():
+    """Value predictions of NaN (as NaN observations would make them) with finite rewards:
+    GAE's advantages are NaN, and the check names them, before the value fit's loss and
+    parameters that follow from them (issue 17). Finite advantages give max |Â| itself."""
+    from gmmil_jax.loop import first_bad_quantity
+
+    config = tiny(iterations=2, num_seeds=2)
+    trainer = Trainer(config)
+    state = trainer.init(seed_keys(config))
+    _, metrics = trainer.chunk(state)
+    good = np.asarray(metrics["advantage_abs_max"])
+    assert good.shape == (2, 2) and np.all(np.isfinite(good)) and np.all(good >= 1.0)  # std 1
+
+    state = trainer.init(seed_keys(config))
+    nan_value = jax.tree.map(lambda x: x * np.nan, state.value.params)
+    state = state.replace(value=state.value.replace(params=nan_value))
+    state, metrics = trainer.chunk(state)
+    metrics = jax.tree.map(np.asarray, metrics)
+    assert np.all(np.isnan(metrics["advantage_abs_max"]))
+    assert np.all(np.isfinite(metrics["learned_reward"]))
+    bad = first_bad_quantity(state, metrics)
+    assert bad == (
+        "non-finite metric 'advantage_abs_max' (non-finite rewards or value predictions "
+        "reached GAE)"
+    ), bad
+
+
 @pytest.mark.slow
 def test_trpo_solves_cartpole_on_three_seeds(tmp_path):
     """TRPO on the true reward reaches the 200-step cap on each of 3 seeds (CPU)."""
