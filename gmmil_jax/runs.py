@@ -279,13 +279,36 @@ def eta(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+class _LazyBoard:
+    """A tensorboardX ``SummaryWriter`` on ``logdir`` made at the first scalar: a run
+    that stops before its first chunk is written (divergence, Ctrl-C) adds no events file
+    to its folder."""
+
+    def __init__(self, writer_cls, logdir: str):
+        self._writer_cls, self._logdir, self._writer = writer_cls, logdir, None
+
+    def add_scalar(self, name: str, value: float, step: int) -> None:
+        if self._writer is None:
+            self._writer = self._writer_cls(self._logdir)
+        self._writer.add_scalar(name, value, step)
+
+    def flush(self) -> None:
+        if self._writer is not None:
+            self._writer.flush()
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+
 def open_board(path: Path):
-    """A TensorBoard writer on ``<run>/tb`` (tensorboardX), or None where it is missing."""
+    """A TensorBoard writer on ``<run>/tb`` (tensorboardX; its events file is made at the
+    first scalar), or None where it is missing."""
     try:
         from tensorboardX import SummaryWriter
     except ImportError:
         return None
-    return SummaryWriter(os.fspath(path / "tb"))
+    return _LazyBoard(SummaryWriter, os.fspath(path / "tb"))
 
 
 def write_board(board, rows: list[dict[str, Any]]) -> None:

@@ -225,9 +225,50 @@ def test_a_non_finite_bandwidth_or_mmd2_is_named_with_its_likely_cause():
     finite = dict(kl=np.zeros((2, 2)), learned_reward=np.zeros((2, 2)))
     assert first_bad_quantity(state, dict(finite, sigma2=np.ones((2, 2)))) is None
     bad = first_bad_quantity(state, dict(finite, sigma2=np.full((2, 2), np.nan)))
-    assert bad.startswith("metric 'sigma2'") and "median bandwidth" in bad
+    assert bad.startswith("non-finite metric 'sigma2'") and "median bandwidth" in bad
     bad = first_bad_quantity(state, dict(finite, mmd2=np.array([[0.1, np.inf]])))
-    assert bad.startswith("metric 'mmd2'")
+    assert bad.startswith("non-finite metric 'mmd2'")
+    # a σ of 0 is named before the NaN MMD² and NaN parameters it leads to
+    nan_params = SimpleNamespace(policy_params={"w": np.full(3, np.nan)}, value=state.value)
+    both = dict(finite, sigma2=np.array([[1.0, 0.0]]), mmd2=np.full((1, 2), np.nan))
+    bad = first_bad_quantity(nan_params, both)
+    assert bad.startswith("bandwidth 'sigma2' of 0") and "all one point" in bad
+    assert first_bad_quantity(nan_params, finite) == "non-finite policy parameters"
+
+
+def test_a_zero_median_bandwidth_stops_a_real_run_at_once(tmp_path):
+    """``--demos`` whose 200 pairs are all one state-action pair pass the up-front check
+    (which counts pairs) but give σ₂ = median ‖y − y'‖² = 0, so exp(−d/σ₂) is NaN at
+    d = 0 and MMD², the reward, the advantages and the value fit follow. The command ends
+    after its first chunk with one line naming σ₂ and the likely cause, exit 2; the run
+    folder holds its config and the checkpoint of iteration 0, no metric row; resuming it
+    stops the same way and changes no byte of it."""
+    import numpy as np
+
+    from gmmil_jax import checkpoints, data, experts
+
+    shipped = experts.load_demos("cartpole").take(1)
+    obs = np.broadcast_to(shipped.obs[:, :1], shipped.obs.shape).copy()
+    actions = np.broadcast_to(shipped.actions[:, :1], shipped.actions.shape).copy()
+    demos = tmp_path / "one-point.npz"
+    data.save(demos, data.Demonstrations(
+        obs, actions, shipped.lengths, shipped.returns, shipped.metadata))  # fmt: skip
+    runs = tmp_path / "runs"
+    proc = cli("--env", "cartpole", "--demos", str(demos), "--num-trajs", "1", "--subsample",
+               "1", "--iterations", "4", "--chunk-size", "2", *TINY, "--run-dir", str(runs),
+               "--name", "same")  # fmt: skip
+    assert proc.returncode == 2 and len(errors(proc)) == 1, proc.stderr[-1500:]
+    line = errors(proc)[0]
+    assert line.startswith("error: bandwidth 'sigma2' of 0 (the median distance is 0"), line
+    assert "more varied --demos" in line and "in iterations 1..2;" in line, line
+    assert "the last good checkpoint (iteration 0) is kept" in line, line
+    folder = runs / "same"
+    assert sorted(p.name for p in folder.iterdir()) == [".claimed", "checkpoints", "config.json"]
+    assert checkpoints.latest_step(folder / "checkpoints") == 0
+    before = digest(folder)
+    again = cli("--resume", "same", "--run-dir", str(runs))
+    assert again.returncode == 2 and errors(again) == [line], again.stderr[-1500:]
+    assert digest(folder) == before
 
 
 @pytest.mark.parametrize("minutes", ["nan", "inf"])
