@@ -92,6 +92,9 @@ def profile(name: str, work: Path) -> dict:
                 ("profile-gail", 150, ["benchmarks/profile_iteration.py", "--env", "hopper",
                  "humanoid", "--algo", "gail", "--out", str(bench)]),
             ],  # fmt: skip
+            bench_steps=os.environ.get(
+                "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "
+                "profile-gail").split(),  # a short hold: e.g. QUEUE_BENCH=witness
             sweep_tasks=os.environ.get(
                 "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
             ).split(),
