@@ -374,6 +374,7 @@ def train(
     warm_start: Callable[[TrainState], TrainState] | None = None,
     stop_by: float | None = None,
     iterations: int | None = None,
+    on_run_dir: Callable[[Path], None] | None = None,
 ) -> TrainResult:
     """Train ``config.num_seeds`` runs to ``config.iterations``, resumably.
 
@@ -391,7 +392,9 @@ def train(
     everything else included) ends training at the last chunk boundary before it, as
     ``max_minutes`` does for training time alone; the result is saved as usual.
     ``iterations`` (with ``resume``) extends a run to more iterations than it was started
-    with (never fewer); its config.json then records the new target.
+    with (never fewer); its config.json then records the new target. ``on_run_dir`` is
+    called with the run folder as soon as it is made or found (before the task is built:
+    the command line's Ctrl-C says from it what is kept).
     """
     extended_from = None
     if resume is not None:
@@ -430,6 +433,8 @@ def train(
         log = _silent  # process 0 reports for all
     cost = cost if cost is not None else costs.from_config(config)
     path = path or runs.new_run_dir(config)
+    if on_run_dir is not None:
+        on_run_dir(path)
     trainer = Trainer(config, cost)
     ckpt_dir = path / "checkpoints"
 

@@ -5,7 +5,8 @@ lists them with their docstrings). The task's preset is applied first, then the 
 ``--resume [NAME]`` continues a run (the newest resumable one under ``--run-dir`` if no
 name) from its last checkpoint, with the config it was started with: a finished run is
 left as it is, ``--max-minutes`` and a larger ``--iterations`` apply, other flags are
-refused. Ctrl-C ends the command within seconds at any point (``answer_ctrl_c``).
+refused. Ctrl-C ends the command within seconds at any point (``answer_ctrl_c``) with
+one line saying what is kept (``interrupted_line``).
 
 ``--distributed`` joins the processes of a multi-host job (``jax.distributed``; see
 ``gmmil_jax.distributed``) before anything else touches JAX: one such command per host,
@@ -42,6 +43,7 @@ from gmmil_jax.config import (
 from gmmil_jax.experts import ExpertError, expert_data_for, physics_warning
 from gmmil_jax.loop import TrainingDivergedError, train
 from gmmil_jax.runs import (
+    CLAIM_FILE,
     RunFolderError,
     check_run_name,
     cpu_warning,
@@ -92,6 +94,49 @@ CTRL_C_GRACE_S = 3.0
 """Seconds a Ctrl-C waits for the Python-level KeyboardInterrupt before the process ends."""
 _ANSWERED = threading.Event()
 _WAKEUP: list[socket.socket] = []  # the wakeup socket pair, alive as long as the process
+_RUN: list[Path | None] = []
+"""Where this command writes: empty before anything is written, then the run folder
+``train`` made or resumes (None: one it does not name, behavioural cloning's)."""
+
+
+def interrupted_line() -> str:
+    """The one line a Ctrl-C prints: what is kept and how to go on.
+
+    Interrupted while the task is built or the first programs compile, the run folder
+    holds only its claim (``runs.CLAIM_FILE``, this process's): it is removed, so that the
+    same ``--name`` can be started again (its "already exists" would send the user to a
+    ``--resume`` with nothing to resume)."""
+    if not _RUN:
+        return "interrupted before anything was written"
+    path = _RUN[0]
+    if path is None:
+        return INTERRUPTED
+    try:
+        step = checkpoints.latest_step(path / "checkpoints")
+    except Exception:  # a half-written first checkpoint: not one to resume
+        step = None
+    if step is not None:
+        return (
+            f"interrupted: {path} keeps its checkpoint at iteration {step}; continue with "
+            f"`python -m gmmil_jax.run --run-dir {path.parent} --resume {path.name}`"
+        )
+    claim = path / CLAIM_FILE
+    try:
+        if [p.name for p in path.iterdir()] == [CLAIM_FILE] and (
+            claim.read_text().strip() == str(os.getpid())
+        ):
+            claim.unlink()
+            path.rmdir()
+            return (
+                f"interrupted before the first checkpoint: nothing was saved ({path} is "
+                "removed); start again"
+            )
+    except OSError:
+        pass
+    return (
+        f"interrupted before the first checkpoint: {path} holds nothing to resume; delete "
+        "it and start again"
+    )
 
 
 def answer_ctrl_c(grace_s: float = CTRL_C_GRACE_S) -> None:
@@ -106,6 +151,15 @@ def answer_ctrl_c(grace_s: float = CTRL_C_GRACE_S) -> None:
     """
     if threading.current_thread() is not threading.main_thread():
         return
+    default_unraisable = sys.unraisablehook
+
+    def quiet_interrupts(unraisable) -> None:
+        # A Ctrl-C landing in a callback Python cannot raise from (JAX's gc callback)
+        # printed a traceback and was dropped; the watcher below answers it instead.
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            default_unraisable(unraisable)
+
+    sys.unraisablehook = quiet_interrupts
     read_end, write_end = socket.socketpair()
     _WAKEUP[:] = [read_end, write_end]
     write_end.setblocking(False)
@@ -117,7 +171,7 @@ def answer_ctrl_c(grace_s: float = CTRL_C_GRACE_S) -> None:
             if signal.SIGINT in data:
                 time.sleep(grace_s)
                 if not _ANSWERED.is_set():  # else the main thread said it already
-                    print(INTERRUPTED, file=sys.stderr, flush=True)
+                    print(interrupted_line(), file=sys.stderr, flush=True)
                 os._exit(130)
 
     threading.Thread(target=watch, name="ctrl-c", daemon=True).start()
@@ -238,13 +292,21 @@ def main(argv: list[str] | None = None) -> int:
         if config.algo == "bc" and resume is None:
             if jax.process_count() > 1:
                 raise ValueError("--algo bc trains on one process; drop --distributed")
+            _RUN.append(None)
             train_bc(config)
         else:
             # The demonstrations are resolved here: dataset errors surface before any write.
             expert = expert_data_for(config) if config.algo != "true-reward" else None
             minutes = getattr(args, "max_minutes", None)  # what a resume may change
             more = getattr(args, "iterations", None) if resume is not None else None
-            train(config, resume=resume, expert=expert, max_minutes=minutes, iterations=more)
+            train(
+                config,
+                resume=resume,
+                expert=expert,
+                max_minutes=minutes,
+                iterations=more,
+                on_run_dir=_RUN.append,
+            )
     except (
         ValueError,
         RunFolderError,
@@ -257,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         _ANSWERED.set()
-        print(INTERRUPTED, file=sys.stderr)
+        print(interrupted_line(), file=sys.stderr)
         if _WAKEUP:  # the command line: end now, not after XLA's threads (they may still run)
             sys.stdout.flush()
             sys.stderr.flush()

@@ -164,37 +164,92 @@ def test_no_finished_episode_prints_a_dash_not_nan(tmp_path):
     assert progress and all("return –" in line and "nan" not in line for line in progress)
 
 
+def start_slow_hopper(tmp_path, name):
+    """``python -m gmmil_jax.run`` on hopper under MJX, uncompiled and uncached (tens of
+    seconds to build and compile on a CPU), as a ``Popen`` with line-buffered output."""
+    # --backend mjx: on a CPU 'auto' is the C engine, whose chunk ends in a second or two
+    args = ["--env", "hopper", "--backend", "mjx", "--algo", "true-reward", "--iterations", "1",
+            "--num-envs", "32",
+            "--rollout-length", "500", "--eval-episodes", "1", "--run-dir", str(tmp_path),
+            "--name", name, "--compile-cache", "off"]  # fmt: skip
+    env = dict(_env(), PYTHONUNBUFFERED="1")
+    env.pop("JAX_COMPILATION_CACHE_DIR")  # compile for real
+    return subprocess.Popen(
+        [sys.executable, "-m", "gmmil_jax.run", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+
+
+def interrupt(proc):
+    """SIGINT ``proc``; its output, stderr and the seconds it took to end."""
+    assert proc.poll() is None, "finished before the signal: the test needs a slower start"
+    sent = time.time()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=600)
+    return out, err, time.time() - sent
+
+
 def test_ctrl_c_is_answered_within_seconds_inside_a_compiled_chunk(tmp_path):
     """SIGINT while hopper's first chunk compiles and runs (uncached, 16,000 MJX steps an
     iteration: tens of seconds on a CPU with Python blocked in XLA, where a plain
     KeyboardInterrupt waits for the chunk to end): the command ends within seconds with
     exit 130 and one line, and the checkpoint of iteration 0 stays readable."""
-    # --backend mjx: on a CPU 'auto' is the C engine, whose chunk ends in a second or two
-    args = ["--env", "hopper", "--backend", "mjx", "--algo", "true-reward", "--iterations", "1",
-            "--num-envs", "32",
-            "--rollout-length", "500", "--eval-episodes", "1", "--run-dir", str(tmp_path),
-            "--name", "slow", "--compile-cache", "off"]  # fmt: skip
-    env = dict(_env(), PYTHONUNBUFFERED="1")
-    env.pop("JAX_COMPILATION_CACHE_DIR")  # compile for real
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "gmmil_jax.run", *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-    )  # fmt: skip
+    proc = start_slow_hopper(tmp_path, "slow")
     for line in proc.stdout:  # printed after the initial checkpoint, before the chunk
         if "training on the TRUE task reward" in line:
             break
     time.sleep(25.0)  # past tracing (Python), inside XLA's compilation or the chunk itself
-    assert proc.poll() is None, "finished before the signal: the test needs a slower chunk"
-    sent = time.time()
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=600)
-    answered_s = time.time() - sent
+    out, err, answered_s = interrupt(proc)
     assert proc.returncode == 130, err[-1500:]
     assert answered_s < 10.0, answered_s
-    assert sum(line.startswith("interrupted:") for line in err.splitlines()) == 1, err[-1500:]
+    lines = [line for line in err.splitlines() if line.startswith("interrupted")]
+    assert len(lines) == 1 and "keeps its checkpoint at iteration 0" in lines[0], err[-1500:]
+    assert "--resume slow" in lines[0]
     from gmmil_jax import checkpoints
 
     assert checkpoints.latest_step(tmp_path / "slow" / "checkpoints") == 0
+
+
+def test_ctrl_c_while_a_mujoco_task_initialises_is_answered_and_frees_the_name(tmp_path):
+    """SIGINT 3 s after the run folder is claimed, while hopper's MJX task is built and
+    its first programs compile (no config.json or checkpoint yet): the command ends within
+    seconds with exit 130 and one line saying nothing was saved; the folder, which held
+    only its claim, is removed, so the same --name can start again (it used to say "the
+    last checkpoint is kept; continue with --resume", and the name stayed taken by a
+    folder with nothing to resume)."""
+    proc = start_slow_hopper(tmp_path, "init")
+    folder = tmp_path / "init"
+    deadline = time.time() + 300
+    while not (folder / ".claimed").exists():
+        assert time.time() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(3.0)  # past the claim: the task and its first compiled programs
+    assert not (folder / "config.json").exists(), "initialised already: needs a slower start"
+    out, err, answered_s = interrupt(proc)
+    assert proc.returncode == 130, err[-1500:]
+    assert answered_s < 10.0, answered_s
+    lines = [line for line in err.splitlines() if line.startswith("interrupted")]
+    assert lines == [
+        f"interrupted before the first checkpoint: nothing was saved ({folder} is removed); "
+        "start again"
+    ], err[-1500:]
+    assert not folder.exists() and list(tmp_path.iterdir()) == []
+    assert "Traceback" not in err, err[-1500:]  # e.g. one landing in JAX's gc callback
+
+
+def test_a_ctrl_c_python_cannot_raise_prints_no_traceback():
+    """A KeyboardInterrupt raised where Python can only report it (a ``__del__``, JAX's gc
+    callback) printed "Exception ignored … Traceback" beside the one line; with
+    ``answer_ctrl_c`` it is left to the watcher, silently."""
+    provoke = "class A:\n    def __del__(self):\n        raise KeyboardInterrupt\nA()\nprint('alive')"
+    plain = subprocess.run([sys.executable, "-c", provoke], capture_output=True, text=True)
+    assert "Exception ignored" in plain.stderr  # what the test provokes
+    code = "from gmmil_jax.run import answer_ctrl_c\nanswer_ctrl_c()\n" + provoke
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=300
+    )
+    assert proc.returncode == 0 and proc.stdout.splitlines()[-1] == "alive", proc.stderr[-1500:]
+    assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr
 
 
 def test_resume_honours_a_new_max_minutes(tmp_path):
