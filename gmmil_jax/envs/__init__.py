@@ -9,7 +9,8 @@ Raw single-environment tasks (no time limit) come from ``make_raw``; both follow
 
 ``physics`` picks the simulator settings of a MuJoCo task (``PHYSICS_PROFILES``):
 ``"faithful"`` (default, gymnasium's model) or ``"fast"`` (fewer solver iterations,
-humanoid without self-collisions; what each task changes is in ``gmmil_jax.envs.mujoco``).
+humanoid without self-collisions; what each task changes is in
+``gmmil_jax.envs.mujoco_task``).
 The classic tasks and ``brax:`` tasks have only ``"faithful"``. ``spec.physics_profile``
 says which one an instance runs.
 
@@ -31,9 +32,10 @@ from gmmil_jax.envs.base import (
     check_action,
     check_physics_profile,
 )
+from gmmil_jax.envs.brax_tasks import make_brax_task
 from gmmil_jax.envs.classic import CLASSIC_TASKS
 from gmmil_jax.envs.engines import BACKENDS, PhysicsError, check_backend, resolve_backend
-from gmmil_jax.envs.mujoco import MUJOCO_TASKS, make_brax_task
+from gmmil_jax.envs.mujoco import MUJOCO_TASKS
 from gmmil_jax.envs.wrappers import BatchedEnv
 
 __all__ = [

@@ -32,7 +32,7 @@ __all__ = [
 PHYSICS_PROFILES = ("faithful", "fast")
 """Simulator settings a task can be built with: 'faithful' (the default) keeps the
 reference model's solver, iterations and contacts; 'fast' (MuJoCo tasks only) spends less
-solver effort and, where it pays, drops self-collisions (``gmmil_jax.envs.mujoco``)."""
+solver effort and, where it pays, drops self-collisions (``gmmil_jax.envs.mujoco_task``)."""
 
 
 def check_physics_profile(physics: str) -> None:

@@ -57,60 +57,29 @@ lower legs) differ from gymnasium's (one step: up to ~10% of ``qacc``). Planar m
 the pyramid is symmetric under the 90 deg rotation between the two frames); humanoid's
 feet are spheres.
 
-Physics profiles (``physics=`` of ``gmmil_jax.envs.make``; ``spec.physics_profile``).
-**faithful**, the default, is everything above: gymnasium's XML as it is (humanoid's
-solver aside), i.e. Newton with ``opt.iterations`` 100 (humanoid 50) and
-``opt.ls_iterations`` 50, tolerance 1e-8, every contact pair the XML allows. **fast**
-changes the compiled ``MjModel`` before ``mjx.put_model`` (``FastPhysics``, the class
-attribute ``fast_physics``) and nothing else: integrator, timestep, frame skip, masses,
-joints, actuators, observation, reward, termination and resets are the faithful ones.
-
-===========  ===============================  ==================================================
-task         Newton iterations / line search  candidate contacts (MJX evaluates all of them)
-===========  ===============================  ==================================================
-reacher      100 / 50 → 1 / 4                 unchanged: none
-halfcheetah  100 / 50 → 1 / 4                 unchanged: 16, body-floor only in the XML
-hopper       100 / 50 → 1 / 4                 unchanged: 11 (8 body-floor, 3 self pairs)
-walker2d     100 / 50 → 1 / 4                 unchanged: 14, body-floor only in the XML
-ant          100 / 50 → 1 / 4                 unchanged: 25, body-floor only in the XML
-humanoid     50 / 50 → 1 / 4                  29 of 138: limb-limb pairs dropped (``conaffinity
-                                              = 0`` on every geom but the floor), body-floor kept
-===========  ===============================  ==================================================
-
-1 / 4 are the settings of brax's own MJX ant and humanoid (brax also turns off
-``eulerdamp`` and keeps only feet-floor contacts; neither is done here). Why they pay in
-MJX: under ``vmap`` the line search is a fixed-length scan whose every iteration runs (its
-``lax.cond`` becomes a select), the Newton ``while_loop`` runs until the slowest copy of
-the batch stops, and every candidate contact is computed every step (no broadphase). The
-faithful solve mostly stops early (capped at 4 / 8 iterations, hopper's random rollouts
-stayed bit-identical), so most of its cost is spent in full-length line-search scans.
-1 / 4 goes further: one Newton step from the warm start is an approximate solve, about
-1e-2 of an observation's spread per step, compounding over an episode, so trajectories
-part from the faithful ones within ~20 steps while returns and termination rates agree
-(a slightly different simulator with the same statistics, not a faster copy). Hopper's
-three self pairs never touched in 30 random episodes and dropping them did not change its
-speed, so they stay. Speed and drift (from the same states and actions) are in
-``benchmarks/NOTES.md`` item 19 and ``tests/test_physics_profiles.py``; the experts are
-trained and recorded under faithful physics.
-
-``make_brax_task(name)`` wraps one of brax's own MJX environments (``brax:<name>`` in
-``gmmil_jax.envs.make``) with a ``TaskSpec``; those follow brax's definitions, not v4.
+Physics profiles (``physics=`` of ``gmmil_jax.envs.make``: **faithful**, the default, is
+everything above; **fast** spends less solver effort), the model loading and the physics
+step the tasks share are in ``gmmil_jax.envs.mujoco_task``; brax's own environments
+(``brax:<name>``) in ``gmmil_jax.envs.brax_tasks``.
 """
 
 from __future__ import annotations
-
-import dataclasses
-import importlib.util
-import os
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
-from gmmil_jax.envs.base import State, TaskEnv, TaskSpec, check_action, check_physics_profile
-from gmmil_jax.envs.engines import CEngine, HostData, resolve_backend
+from gmmil_jax.envs.base import TaskSpec
+from gmmil_jax.envs.brax_tasks import BraxTask, make_brax_task
+from gmmil_jax.envs.mujoco_task import (
+    FastPhysics,
+    MujocoTask,
+    body_id,
+    cfrc_ext,
+    cinert,
+    gymnasium_asset_path,
+)
 
 __all__ = [
     "MUJOCO_TASKS",
@@ -122,6 +91,7 @@ __all__ = [
     "HalfCheetah",
     "Hopper",
     "Humanoid",
+    "MujocoTask",
     "Reacher",
     "Walker2d",
     "gymnasium_asset_path",
@@ -129,226 +99,7 @@ __all__ = [
 ]
 
 
-def gymnasium_asset_path(xml_file: str) -> str:
-    """Path of ``xml_file`` among the installed gymnasium's MuJoCo assets.
-
-    Found without importing ``gymnasium.envs.mujoco`` (whose import needs the rendering
-    extras of ``gymnasium[mujoco]``); only the asset files are needed.
-    """
-    found = importlib.util.find_spec("gymnasium")
-    if found is None or not found.submodule_search_locations:
-        raise ImportError("the MuJoCo tasks load gymnasium's XML assets: install gymnasium==1.4.0")
-    root = next(iter(found.submodule_search_locations))
-    path = os.path.join(root, "envs", "mujoco", "assets", xml_file)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"gymnasium asset {xml_file} not found at {path}")
-    return path
-
-
-def _cfrc_ext(d: mjx.Data | HostData) -> jax.Array:
-    """``cfrc_ext [nbody, 6]`` (MJX keeps it, like ``cinert``, in the JAX-specific ``_impl``)."""
-    return d.cfrc_ext if isinstance(d, HostData) else d._impl.cfrc_ext
-
-
-def _cinert(d: mjx.Data | HostData) -> jax.Array:
-    """``cinert [nbody, 10]`` from the JAX-specific part of the data."""
-    return d.cinert if isinstance(d, HostData) else d._impl.cinert
-
-
-def _body_id(model: mujoco.MjModel, name: str) -> int:
-    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-    if i < 0:
-        raise ValueError(f"body '{name}' not in the model")
-    return int(i)
-
-
-@dataclasses.dataclass(frozen=True)
-class FastPhysics:
-    """What the "fast" physics profile changes in a task's compiled ``MjModel``.
-
-    Only solver effort and the set of candidate contacts: integrator, timestep, frame
-    skip, masses, joints, actuators, observation, reward and termination are the
-    faithful task's.
-    """
-
-    iterations: int
-    """Newton iterations per physics step (``opt.iterations``; faithful: 100, humanoid 50)."""
-    ls_iterations: int
-    """Line-search iterations per Newton iteration (``opt.ls_iterations``; faithful: 50)."""
-    floor_contacts_only: bool = False
-    """Drop geom-geom contacts between the bodies (self-collisions): every geom but the
-    floor gets ``conaffinity = 0``, so only body-floor contacts remain candidates."""
-
-    def apply(self, model: mujoco.MjModel) -> None:
-        """Change ``model`` in place (before ``mjx.put_model``)."""
-        model.opt.iterations = self.iterations
-        model.opt.ls_iterations = self.ls_iterations
-        if self.floor_contacts_only:
-            floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-            if floor < 0:
-                raise ValueError("floor_contacts_only needs a geom named 'floor'")
-            for g in range(model.ngeom):
-                if g != floor:
-                    model.geom_conaffinity[g] = 0
-            model.geom_contype[floor] = 1
-            model.geom_conaffinity[floor] = 1
-
-
-class _MujocoTask(TaskEnv):
-    """Shared plumbing: model loading, physics step, State construction.
-
-    Subclasses set ``spec``, ``xml_file``, ``frame_skip``, ``needs_cfrc_ext``,
-    ``host_fields`` and the hooks ``sample_qpos_qvel``, ``_obs`` and ``_reward_terminated``.
-    ``backend`` picks who integrates (``gmmil_jax.envs.engines``): ``"mjx"`` (the data is
-    an ``mjx.Data``) or ``"mujoco"`` (MuJoCo's C engine; a ``HostData`` with the fields in
-    ``host_fields``); ``"auto"`` resolves by platform.
-    """
-
-    spec: TaskSpec
-    xml_file: str
-    frame_skip: int
-    needs_cfrc_ext: bool = False
-    host_fields: tuple[str, ...] = ("qpos", "qvel")
-    """``MjData`` fields the observation and reward read (the C engine copies only these)."""
-
-    fast_physics: FastPhysics = FastPhysics(iterations=1, ls_iterations=4)
-    """What ``physics="fast"`` changes in this task's model (see the module docstring)."""
-
-    def __init__(self, physics: str = "faithful", backend: str = "auto"):
-        check_physics_profile(physics)
-        backend = resolve_backend(backend)
-        model = mujoco.MjModel.from_xml_path(gymnasium_asset_path(self.xml_file))
-        self._configure(model)
-        if physics == "fast":
-            self.fast_physics.apply(model)
-        ranges = np.asarray(model.actuator_ctrlrange, dtype=np.float64)
-        if not model.actuator_ctrllimited.all() or not (ranges == ranges[0]).all():
-            raise ValueError(f"{self.spec.name}: expected one ctrlrange shared by all actuators")
-        # The instance spec takes its action bounds from the model; the class-level spec
-        # states the same values so that they can be read without building the model.
-        self.spec = dataclasses.replace(
-            type(self).spec,
-            action_low=float(ranges[0, 0]),
-            action_high=float(ranges[0, 1]),
-            physics_profile=physics,
-            backend=backend,
-        )
-        if model.nu != self.spec.action_dim:
-            raise ValueError(f"{self.spec.name}: model has {model.nu} actuators")
-        self.mj_model = model
-        self.mjx_model = mjx.put_model(model, impl="jax")
-        self.backend_name = backend
-        self.engine = (
-            CEngine(model, self.spec.name, self.frame_skip, self.host_fields, self.needs_cfrc_ext)
-            if backend == "mujoco"
-            else None
-        )
-        self.dt = float(model.opt.timestep) * self.frame_skip
-        self._qpos0 = np.asarray(model.qpos0, dtype=np.float32)
-
-    def _configure(self, model: mujoco.MjModel) -> None:
-        """Hook to adapt the compiled model before it goes to MJX (humanoid: solver); the
-        "fast" profile's changes (``fast_physics``) are applied after it."""
-
-    # --- sizes ---------------------------------------------------------------------
-    backend_name = "mjx"
-
-    @property
-    def nq(self) -> int:
-        return int(self.mj_model.nq)
-
-    @property
-    def nv(self) -> int:
-        return int(self.mj_model.nv)
-
-    # --- task hooks ----------------------------------------------------------------
-    def sample_qpos_qvel(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """The reset distribution: ``(qpos [nq], qvel [nv])`` float32 (``reset`` = this, then
-        ``from_qpos_qvel``)."""
-        raise NotImplementedError
-
-    def _obs(self, d: mjx.Data) -> jax.Array:
-        raise NotImplementedError
-
-    def _reward_terminated(
-        self, d0: mjx.Data, d1: mjx.Data, action: jax.Array
-    ) -> tuple[jax.Array, jax.Array]:
-        """(reward, terminated) of the step from data ``d0`` to ``d1`` under ``action``."""
-        raise NotImplementedError
-
-    def _uniform(self, key, shape, scale):
-        return jax.random.uniform(key, shape, jnp.float32, minval=-scale, maxval=scale)
-
-    # --- physics -------------------------------------------------------------------
-    def physics_step(self, d: mjx.Data | HostData, action: jax.Array) -> mjx.Data | HostData:
-        """``ctrl = action``; ``frame_skip`` physics steps; then the post-constraint RNE if used."""
-        if self.engine is not None:
-            return self.engine.step(d, action)
-        d = d.replace(ctrl=jnp.asarray(action, jnp.float32))
-        d = jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.mjx_model, d), d)
-        if self.needs_cfrc_ext:
-            d = mjx.rne_postconstraint(self.mjx_model, d)
-        return d
-
-    # --- brax API ------------------------------------------------------------------
-    def from_qpos_qvel(self, qpos: jax.Array, qvel: jax.Array) -> State:
-        """A ``State`` at generalised coordinates ``qpos [nq]``, velocities ``qvel [nv]``.
-
-        Like gymnasium's ``set_state`` after ``mj_resetData``: fresh data with ``ctrl = 0``,
-        then ``mjx.forward``. ``reward = done = 0`` even if the state is unhealthy.
-        """
-        qpos = jnp.asarray(qpos, jnp.float32)
-        qvel = jnp.asarray(qvel, jnp.float32)
-        if qpos.shape != (self.nq,) or qvel.shape != (self.nv,):
-            raise ValueError(
-                f"{self.spec.name}: expected qpos ({self.nq},) and qvel ({self.nv},), "
-                f"got {qpos.shape} and {qvel.shape}."
-            )
-        if self.engine is not None:
-            d = self.engine.forward(qpos, qvel)
-        else:
-            d = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
-            d = mjx.forward(self.mjx_model, d)
-        return self._state_at(d)
-
-    def _state_at(self, d: mjx.Data | HostData) -> State:
-        return State(
-            pipeline_state=d,
-            obs=self._obs(d).astype(jnp.float32),
-            reward=jnp.zeros((), jnp.float32),
-            done=jnp.zeros((), jnp.float32),
-            metrics={},
-            info={},
-        )
-
-    def reset(self, rng: jax.Array) -> State:
-        return self.from_qpos_qvel(*self.sample_qpos_qvel(rng))
-
-    def reset_if(self, rng: jax.Array, done: jax.Array) -> State:
-        """``reset(rng)`` where ``done``; elsewhere any state of the right type (the batch
-        wrapper keeps the stepped one there). The C engine computes only the ``done`` rows."""
-        if self.engine is None:
-            return self.reset(rng)
-        qpos, qvel = self.sample_qpos_qvel(rng)
-        return self._state_at(self.engine.reset_if(done > 0, qpos, qvel))
-
-    def step(self, state: State, action: jax.Array) -> State:
-        check_action(self.spec, action)
-        action = jnp.asarray(action, jnp.float32)
-        d0 = state.pipeline_state
-        d1 = self.physics_step(d0, action)
-        reward, terminated = self._reward_terminated(d0, d1, action)
-        return State(
-            pipeline_state=d1,
-            obs=self._obs(d1).astype(jnp.float32),
-            reward=jnp.asarray(reward, jnp.float32),
-            done=jnp.asarray(terminated, jnp.float32),
-            metrics=state.metrics,
-            info=state.info,
-        )
-
-
-class Reacher(_MujocoTask):
+class Reacher(MujocoTask):
     """Reacher, gymnasium v4 (never terminates; 50-step limit).
 
     obs ``[cos q0, cos q1, sin q0, sin q1, q2, q3 (target), q̇0, q̇1, tip − target (3)]``;
@@ -373,8 +124,8 @@ class Reacher(_MujocoTask):
 
     def __init__(self, physics: str = "faithful", backend: str = "auto"):
         super().__init__(physics, backend)
-        self._tip = _body_id(self.mj_model, "fingertip")
-        self._target = _body_id(self.mj_model, "target")
+        self._tip = body_id(self.mj_model, "fingertip")
+        self._target = body_id(self.mj_model, "target")
 
     def _tip_to_target(self, d):
         return d.xpos[self._tip] - d.xpos[self._target]
@@ -400,7 +151,7 @@ class Reacher(_MujocoTask):
         return reward, jnp.zeros((), bool)
 
 
-class HalfCheetah(_MujocoTask):
+class HalfCheetah(MujocoTask):
     """HalfCheetah, gymnasium v4 (never terminates).
 
     obs ``[q[1:], q̇]`` (17); reward ``(x1 − x0)/dt − 0.1‖a‖²`` with ``x = q[0]``,
@@ -434,7 +185,7 @@ class HalfCheetah(_MujocoTask):
         return forward - 0.1 * jnp.sum(jnp.square(action)), jnp.zeros((), bool)
 
 
-class _PlanarWalker(_MujocoTask):
+class _PlanarWalker(MujocoTask):
     """Hopper and Walker2d: planar, ``q = [x, z, angle, joints...]``."""
 
     frame_skip = 4
@@ -508,7 +259,7 @@ class Walker2d(_PlanarWalker):
         return (z > 0.8) & (z < 2.0) & (angle > -1.0) & (angle < 1.0)
 
 
-class Ant(_MujocoTask):
+class Ant(MujocoTask):
     """Ant, gymnasium v4 with ``use_contact_forces=True`` (ends on failure; Ant-v1 layout).
 
     obs ``[q[2:] (13), q̇ (14), clip(cfrc_ext, ±1) (14 bodies × 6 = 84)]`` = 111; reward
@@ -536,7 +287,7 @@ class Ant(_MujocoTask):
 
     def __init__(self, physics: str = "faithful", backend: str = "auto"):
         super().__init__(physics, backend)
-        self._torso = _body_id(self.mj_model, "torso")
+        self._torso = body_id(self.mj_model, "torso")
 
     def sample_qpos_qvel(self, key):
         k_q, k_v = jax.random.split(key)
@@ -545,7 +296,7 @@ class Ant(_MujocoTask):
         return qpos, qvel
 
     def _contact_forces(self, d):
-        return jnp.clip(_cfrc_ext(d), -1.0, 1.0)
+        return jnp.clip(cfrc_ext(d), -1.0, 1.0)
 
     def _obs(self, d):
         return jnp.concatenate([d.qpos[2:], d.qvel, self._contact_forces(d).ravel()])
@@ -565,7 +316,7 @@ class Ant(_MujocoTask):
         return reward, ~healthy
 
 
-class Humanoid(_MujocoTask):
+class Humanoid(MujocoTask):
     """Humanoid, gymnasium v4 (ends on failure), with the **Newton** solver instead of PGS.
 
     gymnasium's ``humanoid.xml`` asks for PGS, which MJX does not implement; the model is
@@ -614,10 +365,10 @@ class Humanoid(_MujocoTask):
             [
                 d.qpos[2:],
                 d.qvel,
-                _cinert(d).ravel(),
+                cinert(d).ravel(),
                 d.cvel.ravel(),
                 d.qfrc_actuator,
-                _cfrc_ext(d).ravel(),
+                cfrc_ext(d).ravel(),
             ]
         )
 
@@ -631,7 +382,7 @@ class Humanoid(_MujocoTask):
         return reward, ~((z > 1.0) & (z < 2.0))
 
 
-MUJOCO_TASKS: dict[str, type[_MujocoTask]] = {
+MUJOCO_TASKS: dict[str, type[MujocoTask]] = {
     "reacher": Reacher,
     "halfcheetah": HalfCheetah,
     "hopper": Hopper,
@@ -661,74 +412,3 @@ CPU_ENV_STEPS_PER_S: dict[str, float] = {
     "ant": 48.0,
     "humanoid": 37.0,
 }
-
-
-# ----------------------------------------------------------------------------- brax
-_BRAX_NEVER_ENDS = {"halfcheetah", "humanoidstandup", "reacher", "pusher", "swimmer"}
-
-
-def _strong(tree):
-    """The same pytree with every leaf strongly typed (brax's step returns weak types)."""
-    return jax.tree.map(lambda x: jnp.asarray(x, jnp.asarray(x).dtype), tree)
-
-
-class BraxTask(TaskEnv):
-    """One of brax's own environments (``backend="mjx"``) behind a ``TaskSpec``.
-
-    brax's definitions, not gymnasium v4 (``version="brax"``); 1000-step limit; actions
-    checked with ``check_action``; reward, done, obs, metrics and the pipeline state cast
-    to strong types so that ``reset`` and ``step`` states share one type.
-    """
-
-    def __init__(self, name: str):
-        from brax import envs as brax_envs
-
-        self.env = brax_envs.get_environment(name, backend="mjx")
-        ranges = np.asarray(self.env.sys.actuator_ctrlrange, dtype=np.float64)
-        low, high = (
-            (float(ranges[:, 0].min()), float(ranges[:, 1].max())) if ranges.size else (-1.0, 1.0)
-        )
-        if low >= high:
-            low, high = -1.0, 1.0
-        # brax's observation_size runs an eager (uncompiled, slow) reset; trace one instead
-        obs_dim = jax.eval_shape(self.env.reset, jax.random.key(0)).obs.shape[-1]
-        self.spec = TaskSpec(
-            name=f"brax:{name}",
-            obs_dim=int(obs_dim),
-            action_dim=int(self.env.action_size),
-            discrete=False,
-            max_episode_steps=1000,
-            ends_on="never" if name in _BRAX_NEVER_ENDS else "failure",
-            version="brax",
-            action_low=low,
-            action_high=high,
-        )
-
-    backend_name = "mjx"
-
-    def _typed(self, state: State) -> State:
-        return state.replace(
-            pipeline_state=_strong(state.pipeline_state),
-            obs=jnp.asarray(state.obs, jnp.float32),
-            reward=jnp.asarray(state.reward, jnp.float32),
-            done=jnp.asarray(state.done, jnp.float32),
-            metrics={k: jnp.asarray(v, jnp.float32) for k, v in state.metrics.items()},
-            info=_strong(state.info),
-        )
-
-    def reset(self, rng: jax.Array) -> State:
-        return self._typed(self.env.reset(rng))
-
-    def step(self, state: State, action: jax.Array) -> State:
-        check_action(self.spec, action)
-        return self._typed(self.env.step(state, jnp.asarray(action, jnp.float32)))
-
-
-def make_brax_task(name: str) -> BraxTask:
-    """``BraxTask(name)``, with a clear error for names brax does not know."""
-    from brax import envs as brax_envs
-
-    known = sorted(brax_envs._envs) if hasattr(brax_envs, "_envs") else []
-    if known and name not in known:
-        raise ValueError(f"unknown brax environment '{name}'; brax has: {', '.join(known)}")
-    return BraxTask(name)
