@@ -32,6 +32,7 @@ from pathlib import Path
 import jax
 
 from gmmil_jax import checkpoints, data, distributed, envs
+from gmmil_jax.envs.engines import physics_error_message
 from gmmil_jax.bc import train_bc
 from gmmil_jax.config import (
     TrainConfig,
@@ -97,6 +98,16 @@ _WAKEUP: list[socket.socket] = []  # the wakeup socket pair, alive as long as th
 _RUN: list[Path | None] = []
 """Where this command writes: empty before anything is written, then the run folder
 ``train`` made or resumes (None: one it does not name, behavioural cloning's)."""
+
+
+def kept_checkpoint() -> str:
+    """`` (<run> keeps its checkpoint at iteration N)`` for an error line, or ``""``."""
+    path = _RUN[0] if _RUN else None
+    try:
+        step = None if path is None else checkpoints.latest_step(path / "checkpoints")
+    except Exception:  # a half-written first checkpoint
+        step = None
+    return "" if step is None else f" ({path} keeps its checkpoint at iteration {step})"
 
 
 def interrupted_line() -> str:
@@ -171,7 +182,15 @@ def answer_ctrl_c(grace_s: float = CTRL_C_GRACE_S) -> None:
             if signal.SIGINT in data:
                 time.sleep(grace_s)
                 if not _ANSWERED.is_set():  # else the main thread said it already
-                    print(interrupted_line(), file=sys.stderr, flush=True)
+                    # Reading the checkpoint folder must not hold up the exit (a lock
+                    # of the blocked main thread): the generic line after a second.
+                    line = [INTERRUPTED]
+                    reader = threading.Thread(
+                        target=lambda: line.__setitem__(0, interrupted_line()), daemon=True
+                    )
+                    reader.start()
+                    reader.join(1.0)
+                    print(line[0], file=sys.stderr, flush=True)
                 os._exit(130)
 
     threading.Thread(target=watch, name="ctrl-c", daemon=True).start()
@@ -316,6 +335,12 @@ def main(argv: list[str] | None = None) -> int:
         ExpertError,
     ) as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:  # MuJoCo's C engine diverged inside a compiled chunk
+        message = physics_error_message(err)
+        if message is None:
+            raise
+        print(f"error: {message}{kept_checkpoint()}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         _ANSWERED.set()

@@ -179,3 +179,61 @@ def test_c_loop_equals_the_python_loop_bit_for_bit(name):
         for a, b in zip(jax.tree.leaves(d_n), jax.tree.leaves(d_p)):
             np.testing.assert_array_equal(a, b)
         state = np.asarray(d_n.state)
+
+
+def _tree_digest(folder):
+    """sha256 over every file's relative path and bytes under ``folder``."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(folder)).encode() + b"\0" + p.read_bytes())
+    return h.hexdigest()
+
+
+def test_a_diverging_simulation_inside_a_run_stops_it_with_one_line(tmp_path, monkeypatch, capsys):
+    """``python -m gmmil_jax.run`` on hopper (C engine): a copy's velocity blown up inside a
+    compiled chunk makes MuJoCo itself report the divergence; the command answers with
+    one line naming the task and the kept checkpoint (exit 2, no traceback), and the
+    checkpoints saved before are unchanged to the byte."""
+    from gmmil_jax import run as run_cli
+    from gmmil_jax.envs import engines
+
+    base = ["--env", "hopper", "--backend", "mujoco", "--algo", "true-reward",
+            "--num-envs", "4", "--rollout-length", "20", "--eval-episodes", "1",
+            "--chunk-size", "1", "--run-dir", str(tmp_path), "--name", "h"]  # fmt: skip
+    assert run_cli.main([*base, "--iterations", "1"]) == 0
+    ckpt = tmp_path / "h" / "checkpoints"
+    before = _tree_digest(ckpt)
+    capsys.readouterr()
+
+    real = engines.CEngine._host_step
+
+    def diverging(self, state, action):  # the first step after the resume: copy 0 explodes
+        state = np.array(state)
+        vec = state.reshape(-1, state.shape[-1])[0].view(np.float64)
+        vec[1 + self.model.nq + 2] = 1e30  # qvel[2] (the state vector starts with time)
+        return real(self, state, action)
+
+    monkeypatch.setattr(engines.CEngine, "_host_step", diverging)
+    run_cli._RUN.clear()
+    rc = run_cli.main(["--run-dir", str(tmp_path), "--resume", "h", "--iterations", "3"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and err[0].startswith("error: hopper: MuJoCo reports an unstable"), err
+    assert "keeps its checkpoint at iteration 1" in err[0] and str(tmp_path / "h") in err[0]
+    assert _tree_digest(ckpt) == before
+
+
+def test_physics_error_message_finds_the_line_in_xla_text():
+    from gmmil_jax.envs import engines
+
+    text = ("INTERNAL: CpuCallback error: Traceback (most recent call last):\n  File ...\n"
+            "gmmil_jax.envs.engines.PhysicsError: ant: MuJoCo reports an unstable simulation "
+            "in copies 0-3 (NaN)\n\nAt:\n  ...")  # fmt: skip
+    assert engines.physics_error_message(RuntimeError(text)) == (
+        "ant: MuJoCo reports an unstable simulation in copies 0-3 (NaN)"
+    )
+    assert engines.physics_error_message(RuntimeError("out of memory")) is None
+    assert engines.physics_error_message(engines.PhysicsError("x: y")) == "x: y"

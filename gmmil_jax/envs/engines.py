@@ -65,6 +65,7 @@ __all__ = [
     "CEngine",
     "HostData",
     "PhysicsError",
+    "physics_error_message",
     "check_backend",
     "resolve_backend",
 ]
@@ -87,6 +88,29 @@ _UNSTABLE = {
 
 class PhysicsError(RuntimeError):
     """MuJoCo reported an unstable simulation (NaN, Inf or huge accelerations)."""
+
+
+_UNSTABLE_MARK = "MuJoCo reports an unstable simulation"
+
+
+def physics_error_message(err: BaseException) -> str | None:
+    """The ``PhysicsError`` message that ``err`` carries, or None.
+
+    Raised inside a host callback of a compiled chunk, a ``PhysicsError`` reaches the
+    caller as XLA's runtime error whose text holds the original message among the
+    callback's traceback; this finds that one line (``"<task>: MuJoCo reports …"``)."""
+    seen = err
+    while seen is not None:
+        if isinstance(seen, PhysicsError):
+            return str(seen)
+        seen = seen.__cause__ or seen.__context__
+    for line in str(err).splitlines():
+        at = line.find(_UNSTABLE_MARK)
+        if at >= 0:
+            head = line[:at].rstrip()  # "...PhysicsError: hopper:" -> the task name
+            task = head.rsplit(" ", 1)[-1] if head.endswith(":") else ""
+            return f"{task} {line[at:]}".strip()
+    return None
 
 
 _NATIVE: list = []  # [ctypes function or None], filled on first use
