@@ -24,6 +24,7 @@ from gmmil_jax import envs
 from gmmil_jax.envs.engines import STATE_SPEC, CEngine
 from gmmil_jax.envs.mujoco import MUJOCO_TASKS
 from test_envs_mujoco import GYM_IDS, _gym_env  # the same gymnasium twins as the MJX tests
+from test_run_folder import digest  # a run folder's hash, as the catalogue tests take it
 
 TASKS = list(GYM_IDS)
 STEPS = 200
@@ -181,17 +182,6 @@ def test_c_loop_equals_the_python_loop_bit_for_bit(name):
         state = np.asarray(d_n.state)
 
 
-def _tree_digest(folder):
-    """sha256 over every file's relative path and bytes under ``folder``."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        if p.is_file():
-            h.update(str(p.relative_to(folder)).encode() + b"\0" + p.read_bytes())
-    return h.hexdigest()
-
-
 def test_a_diverging_simulation_inside_a_run_stops_it_with_one_line(tmp_path, monkeypatch, capsys):
     """``python -m gmmil_jax.run`` on hopper (C engine): a copy's velocity blown up inside a
     compiled chunk makes MuJoCo itself report the divergence; the command answers with
@@ -205,7 +195,7 @@ def test_a_diverging_simulation_inside_a_run_stops_it_with_one_line(tmp_path, mo
             "--chunk-size", "1", "--run-dir", str(tmp_path), "--name", "h"]  # fmt: skip
     assert run_cli.main([*base, "--iterations", "1"]) == 0
     ckpt = tmp_path / "h" / "checkpoints"
-    before = _tree_digest(ckpt)
+    before = digest(ckpt)
     capsys.readouterr()
 
     real = engines.CEngine._host_step
@@ -223,7 +213,7 @@ def test_a_diverging_simulation_inside_a_run_stops_it_with_one_line(tmp_path, mo
     assert rc == 2
     assert len(err) == 1 and err[0].startswith("error: hopper: MuJoCo reports an unstable"), err
     assert "keeps its checkpoint at iteration 1" in err[0] and str(tmp_path / "h") in err[0]
-    assert _tree_digest(ckpt) == before
+    assert digest(ckpt) == before
 
 
 def test_physics_error_message_finds_the_line_in_xla_text():
