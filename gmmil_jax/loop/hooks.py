@@ -1,0 +1,92 @@
+"""The hooks ``train`` runs after each chunk: the run folder, the progress line.
+
+Only process 0 writes metrics and TensorBoard and logs; the checkpoint is collective.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from gmmil_jax import checkpoints, distributed, experts, runs
+from gmmil_jax.config import TrainConfig
+from gmmil_jax.loop.core import Hook, Progress, to_host
+
+__all__ = ["RunFolder", "progress_line"]
+
+
+class RunFolder:
+    """The hook that writes a run folder after each chunk: metric rows (with the
+    evaluation) to ``metrics.jsonl``, a checkpoint, TensorBoard scalars. Only process 0
+    writes metrics and TensorBoard (``board`` None elsewhere); the checkpoint is
+    collective. ``last_saved`` is the newest checkpoint's iteration."""
+
+    def __init__(self, path: Path, config: TrainConfig, chunk_size: int, last_saved: int, board):
+        self.path, self.config, self.chunk_size = path, config, chunk_size
+        self.last_saved = last_saved  # no orbax call (collective) on errors
+        self.board = board
+        self.main = distributed.is_main_process()
+
+    def __call__(self, p: Progress) -> None:
+        rows = runs.metric_rows(p.metrics, p.iteration - self.chunk_size, self.config.batch_size)
+        if p.eval_returns is not None:
+            rows[-1]["eval_return"] = [float(x) for x in p.eval_returns.mean(axis=1)]
+        if p.eval_returns_deterministic is not None:
+            rows[-1]["eval_return_deterministic"] = [
+                float(x) for x in p.eval_returns_deterministic.mean(axis=1)
+            ]
+        try:
+            if self.main:
+                runs.append_jsonl(self.path / "metrics.jsonl", rows)
+            checkpoints.save(
+                self.path / "checkpoints", p.iteration, to_host(p.state), keep=self.config.keep_checkpoints
+            )
+            self.last_saved = p.iteration
+            runs.write_board(self.board, rows)
+        except OSError as err:
+            raise runs.RunFolderError(
+                f"cannot write to {self.path} ({err.strerror or err}); stopped, the checkpoint at "
+                f"iteration {self.last_saved} is kept; free space or fix permissions, then --resume"
+            ) from None
+
+
+def progress_line(config: TrainConfig, chunk_size: int, log: Callable[[str], None]) -> Hook:
+    """The hook that logs one line a chunk: iteration, env steps, speed, train return,
+    MMD², the evaluation (and normalised score) where there is one, ETA."""
+    batch = config.batch_size
+
+    def hook(p: Progress) -> None:
+        metrics, it = p.metrics, p.iteration
+        train_ret = (
+            float(np.nanmean(metrics["train_return"][:, -1]))
+            if np.isfinite(metrics["train_return"][:, -1]).any()
+            else float("nan")
+        )
+        eta = p.train_s / p.chunks_run * (p.num_chunks - p.chunk - 1)
+        line = (
+            f"[{config.env} {config.algo}] iter {it}/{config.iterations}  "
+            f"env steps {it * batch * config.num_seeds:,}  "
+            f"{chunk_size * batch * config.num_seeds / p.chunk_s:,.0f} steps/s  "
+            # – : no episode finished in the last batch (not a NaN of the training)
+            f"return {runs.fmt(train_ret) if np.isfinite(train_ret) else '–'}"
+        )
+        if "mmd2" in metrics:
+            line += f"  MMD² {float(np.mean(metrics['mmd2'][:, -1])):.4f}"
+        if p.eval_returns is not None:
+            # the headline (config.eval_deterministic) first, the other in brackets
+            evals = [("sampled", p.eval_returns), ("mode", p.eval_returns_deterministic)]
+            if config.eval_deterministic:
+                evals.reverse()
+            for n, (label, returns) in enumerate(e for e in evals if e[1] is not None):
+                ret = float(returns.mean())
+                part = f"true return {runs.fmt(ret)}"
+                if experts.has_record(config.env):
+                    part += f"  score {experts.normalized_score(config.env, ret):.2f}"
+                line += f"  {part}" if n == 0 else f"  ({label}: {part})"
+            line += f"  [{p.eval_returns.shape[1]} eval episodes]"
+        line += f"  ETA {runs.eta(eta)}"
+        log(line)
+
+    return hook
