@@ -6,13 +6,9 @@ with the MJX environment it was trained on (``rollout_qpos``: one compiled scan,
 positions ``qpos`` of every step), and each step is drawn by MuJoCo's own renderer
 (``frames_from_qpos``: ``mj_forward`` at that ``qpos``, then ``mujoco.Renderer``).
 ``render_frames`` is the two together. Frames are written as an MP4 when imageio and
-imageio-ffmpeg are installed, else as numbered PNGs in a folder.
-
-Headless OpenGL: MuJoCo chooses its OpenGL platform when it is first imported, from
-``MUJOCO_GL``. When that is unset, there is no X display and MuJoCo is not imported
-yet, importing this module sets ``MUJOCO_GL=egl`` if libEGL is installed, else
-``osmesa`` if libOSMesa is; an explicit ``MUJOCO_GL`` is always honoured. (Where MuJoCo
-was imported first, with GLFW and no display, ``open_renderer`` says what to set.)
+imageio-ffmpeg are installed, else as numbered PNGs in a folder. The drawing and writing
+are ``gmmil_jax.frames``; the headless OpenGL platform, chosen before MuJoCo is imported,
+``gmmil_jax.opengl`` (importing this module chooses it).
 
 Errors the user can fix (not a run folder, a classic-control task, no checkpoint, no
 OpenGL) print one line ``error: …`` and exit 2.
@@ -20,54 +16,17 @@ OpenGL) print one line ``error: …`` and exit 2.
 
 from __future__ import annotations
 
-import ctypes.util
-import os
 import sys
 
+# First: a headless OpenGL for MuJoCo (see gmmil_jax.opengl), before anything imports it.
+from gmmil_jax.opengl import gl_problem
 
-def _choose_headless_gl() -> None:
-    """Set ``MUJOCO_GL`` to a headless platform where the user left it to us (see above)."""
-    if "mujoco" in sys.modules or os.environ.get("MUJOCO_GL") or os.environ.get("DISPLAY"):
-        return
-    platform = os.environ.get("PYOPENGL_PLATFORM", "").lower()
-    if platform in ("egl", "osmesa"):
-        os.environ["MUJOCO_GL"] = platform
-    elif ctypes.util.find_library("EGL"):
-        os.environ["MUJOCO_GL"] = "egl"
-    elif ctypes.util.find_library("OSMesa"):
-        os.environ["MUJOCO_GL"] = "osmesa"
-
-
-def _gl_problem() -> str | None:
-    """Why ``import mujoco`` would fail with the ``MUJOCO_GL`` set here, else None.
-
-    MuJoCo imports its OpenGL platform at import time, and a missing libOSMesa then fails
-    with a bare ``AttributeError`` deep in PyOpenGL."""
-    gl = os.environ.get("MUJOCO_GL", "").lower().strip()
-    known = ("", "egl", "osmesa", "glfw", "glx", "disable", "disabled", "off", "false", "0")
-    if gl not in known + ("enable", "enabled", "on", "true", "1"):
-        return f"MUJOCO_GL={gl} is not a MuJoCo OpenGL platform; use egl, osmesa or glfw"
-    if gl == "osmesa" and not ctypes.util.find_library("OSMesa"):
-        return (
-            "MUJOCO_GL=osmesa but libOSMesa is not installed: `apt install libosmesa6`, "
-            "or use MUJOCO_GL=egl"
-        )
-    if gl == "egl" and not ctypes.util.find_library("EGL"):
-        return (
-            "MUJOCO_GL=egl but libEGL is not installed: `apt install libegl1` (with a GPU "
-            "driver or libgl1-mesa-dri), or use MUJOCO_GL=osmesa"
-        )
-    return None
-
-
-_choose_headless_gl()
-if __name__ == "__main__" and (_problem := _gl_problem()):
+if __name__ == "__main__" and (_problem := gl_problem()):
     # The command's one-line error; MuJoCo (imported next) would die with a traceback.
     print(f"error: cannot render: {_problem}", file=sys.stderr)
     sys.exit(2)
 
 import argparse  # noqa: E402
-import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any, Sequence  # noqa: E402
 
@@ -81,24 +40,36 @@ from gmmil_jax import checkpoints, envs  # noqa: E402
 from gmmil_jax.config import TrainConfig  # noqa: E402
 from gmmil_jax.envs.classic import CLASSIC_TASKS  # noqa: E402
 from gmmil_jax.envs.mujoco import MUJOCO_TASKS  # noqa: E402
+from gmmil_jax.frames import (  # noqa: E402
+    CAMERAS,
+    RenderError,
+    frames_from_qpos,
+    gl_platform,
+    make_camera,
+    mp4_writer_available,
+    open_renderer,
+    write_frames,
+)
 from gmmil_jax.networks import ObsStats, PolicyNetwork, make_policy  # noqa: E402
 from gmmil_jax.rollout import ActFn, policy_act_fn  # noqa: E402
 from gmmil_jax.runs import RunFolderError, load_run_config  # noqa: E402
 
-CAMERAS: dict[str, dict[str, Any]] = {
-    "hopper": dict(distance=3.0, elevation=-15.0, azimuth=90.0, track=True),
-    "walker2d": dict(distance=4.0, elevation=-15.0, azimuth=90.0, track=True),
-    "halfcheetah": dict(distance=4.5, elevation=-15.0, azimuth=90.0, track=True),
-    "ant": dict(distance=6.0, elevation=-30.0, azimuth=90.0, track=True),
-    "humanoid": dict(distance=4.0, elevation=-15.0, azimuth=90.0, track=True),
-    "reacher": dict(distance=0.9, elevation=-90.0, azimuth=90.0, track=False),
-}
-"""Camera per task (metres, degrees): the walkers are tracked (their root body) from the
-side, reacher is seen from above. Other models get ``mjv_defaultFreeCamera``."""
-
-
-class RenderError(RuntimeError):
-    """The run cannot be rendered (task without a MuJoCo model, no OpenGL, bad output)."""
+__all__ = [
+    "CAMERAS",
+    "RenderError",
+    "build_parser",
+    "frames_from_qpos",
+    "gl_platform",
+    "main",
+    "make_camera",
+    "mj_model_of",
+    "mp4_writer_available",
+    "open_renderer",
+    "render_frames",
+    "restore_policy",
+    "rollout_qpos",
+    "write_frames",
+]
 
 
 # ----------------------------------------------------------------------------- the policy
@@ -181,100 +152,6 @@ def rollout_qpos(
     return jax.vmap(episode)(keys)
 
 
-def make_camera(model: mujoco.MjModel, task_name: str) -> mujoco.MjvCamera:
-    """The camera of ``CAMERAS`` for ``task_name``; MuJoCo's default free camera otherwise."""
-    camera = mujoco.MjvCamera()
-    mujoco.mjv_defaultFreeCamera(model, camera)
-    view = CAMERAS.get(task_name.removeprefix("brax:"))
-    if view is None:
-        return camera
-    if view["track"] and model.nbody > 1:
-        camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-        camera.trackbodyid = 1
-    camera.distance = view["distance"]
-    camera.elevation = view["elevation"]
-    camera.azimuth = view["azimuth"]
-    return camera
-
-
-def gl_platform() -> str | None:
-    """The OpenGL platform MuJoCo loaded in this process (``"egl"``, ``"osmesa"``,
-    ``"glfw"``, …), None when its OpenGL is disabled or failed to load."""
-    context = getattr(mujoco, "GLContext", None)
-    return None if context is None else context.__module__.rsplit(".", 1)[-1]
-
-
-def _gl_hint(platform: str | None) -> str:
-    """What to install or set when ``platform`` cannot give an OpenGL context."""
-    if platform == "egl":
-        return (
-            "EGL found no usable device; install an EGL driver (NVIDIA's, or "
-            "`apt install libegl1 libgl1-mesa-dri`) or use MUJOCO_GL=osmesa with "
-            "`apt install libosmesa6`"
-        )
-    if platform == "osmesa":
-        return "OSMesa could not create a context; `apt install libosmesa6`, or use MUJOCO_GL=egl"
-    return (
-        f"no OpenGL context (MuJoCo's platform: {platform or 'none'}, MUJOCO_GL="
-        f"{os.environ.get('MUJOCO_GL') or 'unset'}, no display); for headless rendering "
-        "set MUJOCO_GL=egl (with libEGL) or MUJOCO_GL=osmesa (`apt install libosmesa6`) "
-        "before MuJoCo is imported"
-    )
-
-
-def open_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
-    """``mujoco.Renderer`` of ``width × height``, or ``RenderError`` saying what to install."""
-    if width <= 0 or height <= 0:
-        raise RenderError(f"--width and --height must be positive, got {width}×{height}")
-    platform = gl_platform()
-    if platform in (None, "glfw") and not (
-        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-    ):
-        # Not even tried: GLFW without a display can abort the whole process.
-        raise RenderError(f"cannot render: {_gl_hint(platform)}")
-    off_w, off_h = int(model.vis.global_.offwidth), int(model.vis.global_.offheight)
-    if width > off_w or height > off_h:
-        # The offscreen buffer is the model's; enlarging it is harmless for rendering.
-        model.vis.global_.offwidth = max(off_w, width)
-        model.vis.global_.offheight = max(off_h, height)
-    try:
-        return mujoco.Renderer(model, height=height, width=width)
-    except Exception as err:  # EGL/OSMesa/GLFW raise assorted types
-        detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
-        raise RenderError(
-            f"cannot render: {_gl_hint(platform)} ({type(err).__name__}: {detail})"
-        ) from None
-
-
-def frames_from_qpos(
-    model: mujoco.MjModel,
-    qpos: np.ndarray,
-    width: int,
-    height: int,
-    camera: mujoco.MjvCamera | None = None,
-) -> np.ndarray:
-    """Draw every configuration of ``qpos [T, nq]``: ``uint8 [T, height, width, 3]``.
-
-    Each frame is ``mj_forward`` at ``qpos[t]`` (zero velocity: the picture depends on
-    positions only) and one ``mujoco.Renderer`` pass from ``camera``.
-    """
-    qpos = np.asarray(qpos, np.float64)
-    if qpos.ndim != 2 or qpos.shape[1] != model.nq:
-        raise ValueError(f"expected qpos [T, {model.nq}], got {qpos.shape}")
-    data = mujoco.MjData(model)
-    renderer = open_renderer(model, width, height)
-    frames = np.empty((qpos.shape[0], height, width, 3), np.uint8)
-    try:
-        for t, q in enumerate(qpos):
-            data.qpos[:] = q
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera if camera is not None else -1)
-            frames[t] = renderer.render()
-    finally:
-        renderer.close()  # explicitly: EGL contexts freed at interpreter exit raise
-    return frames
-
-
 def render_frames(
     task: envs.Env,
     act_fn: ActFn,
@@ -302,63 +179,6 @@ def render_frames(
     out = jax.tree.map(np.asarray, out)
     qpos = np.concatenate([q[: n + 1] for q, n in zip(out["qpos"], out["lengths"])], axis=0)
     return frames_from_qpos(model, qpos, width, height, make_camera(model, task.spec.name))
-
-
-# ----------------------------------------------------------------------------- writing
-
-
-def _imageio():
-    try:
-        import imageio.v3 as iio
-
-        return iio
-    except ImportError:
-        return None
-
-
-def mp4_writer_available() -> bool:
-    """Whether imageio can write MP4 here (it needs the imageio-ffmpeg package)."""
-    try:
-        import imageio_ffmpeg  # noqa: F401
-    except ImportError:
-        return False
-    return _imageio() is not None
-
-
-def write_frames(frames: np.ndarray, out: Path, fps: float) -> Path:
-    """Write ``frames [T, H, W, 3]`` to ``out``: an MP4 if it ends in ``.mp4`` and a writer
-    exists, else numbered PNGs ``frame_00000.png …`` in the folder ``out`` (or
-    ``<out without .mp4>_frames/``), replacing the frames an earlier render left there.
-    Returns what was written."""
-    out = Path(out)
-    iio = _imageio()
-    if out.suffix.lower() == ".mp4" and mp4_writer_available():
-        if not out.parent.is_dir():
-            raise RenderError(f"cannot write {out}: folder {out.parent} does not exist")
-        try:
-            with warnings.catch_warnings():
-                # imageio-ffmpeg starts ffmpeg with a fork; harmless here (no JAX work runs).
-                warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
-                iio.imwrite(out, frames, fps=fps, codec="libx264", macro_block_size=1)
-        except OSError as err:
-            raise RenderError(f"cannot write {out}: {err.strerror or err}") from None
-        return out
-    folder = out.with_name(out.stem + "_frames") if out.suffix.lower() == ".mp4" else out
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        for stale in folder.glob("frame_[0-9][0-9][0-9][0-9][0-9].png"):
-            stale.unlink()  # frames of an earlier, longer render would stay mixed in
-        for t, frame in enumerate(frames):
-            path = folder / f"frame_{t:05d}.png"
-            if iio is not None:
-                iio.imwrite(path, frame)
-            else:
-                from PIL import Image
-
-                Image.fromarray(frame).save(path)
-    except OSError as err:
-        raise RenderError(f"cannot write frames to {folder}: {err.strerror or err}") from None
-    return folder
 
 
 # ----------------------------------------------------------------------------- command line
