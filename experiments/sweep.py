@@ -25,7 +25,7 @@ import numpy as np
 from gmmil_jax import checkpoints, data, experts
 from gmmil_jax.bc import make_bc
 from gmmil_jax.config import preset, to_dict
-from gmmil_jax.loop import Deadline, Progress, run_chunks
+from gmmil_jax.loop import Deadline, LoopResult, Progress, run_chunks
 from gmmil_jax.runs import CODE_PATHS, environment_info
 from gmmil_jax.trainer import Trainer
 
@@ -99,6 +99,122 @@ def run_keys(runs):
     return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(s), n) for n, s in runs])
 
 
+class SweepBook:
+    """The sweep's hook and its books: per-chunk curves, the log line, the checkpoint and
+    ``curves.json`` in ``checkpoint_dir`` (resumed from there), the plateau stop.
+
+    ``curves``: ``train_return`` and ``mmd2`` ``[R, K]`` a chunk, ``eval_return`` and
+    ``eval_return_deterministic`` ``[R]`` an evaluation, ``eval_iteration`` its iteration.
+    """
+
+    def __init__(self, algo, iterations, log, norm, checkpoint_dir=None, plateau=None):
+        self.algo, self.iterations, self.log = algo, iterations, log
+        self.norm, self.plateau = norm, plateau
+        self.dir = Path(checkpoint_dir) if checkpoint_dir else None
+        names = (
+            "train_return",
+            "mmd2",
+            "eval_return",
+            "eval_return_deterministic",
+            "eval_iteration",
+        )
+        self.curves: dict[str, list] = {name: [] for name in names}
+        self.run_s_before = 0.0
+        self.stopped_at = None
+
+    def resume(self, trainer, state, num_runs):
+        """``(start iteration, state)``: the checkpoint and curves saved in ``checkpoint_dir``,
+        or ``(0, state)`` where there are none."""
+        if not self.dir or checkpoints.latest_step(self.dir / "state") is None:
+            return 0, state
+        start, state = checkpoints.restore(self.dir / "state", state)
+        state = trainer.place(state)
+        saved = json.loads((self.dir / "curves.json").read_text())
+        curves = {
+            k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
+            for k, v in saved["curves"].items()
+        }
+        # curves saved before the mode was evaluated: NaN for those chunks
+        curves.setdefault("eval_return_deterministic", [])
+        missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
+        nan = np.full(num_runs, np.nan)
+        curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
+        self.curves, self.run_s_before = curves, saved["run_s"]
+        self.log(f"  {self.algo:<9} resumed at iteration {start} from {self.dir}")
+        return start, state
+
+    def __call__(self, p: Progress) -> bool:
+        """Curves, the log line, the checkpoint and curves.json; True once plateaued."""
+        curves = self.curves
+        curves["train_return"].append(p.metrics["train_return"])
+        if "mmd2" in p.metrics:
+            curves["mmd2"].append(p.metrics["mmd2"])
+        curves["eval_return"].append(p.eval_returns.mean(axis=1))
+        curves["eval_return_deterministic"].append(p.eval_returns_deterministic.mean(axis=1))
+        curves["eval_iteration"].append(p.iteration)
+        elapsed = self.run_s_before + p.wall_s
+        self.log(
+            f"  {self.algo:<9} iter {p.iteration:>4}/{self.iterations}  "
+            f"eval {p.eval_returns_deterministic.mean():8.1f} mode, "
+            f"{p.eval_returns.mean():8.1f} sampled  ({elapsed:6.1f} s)"
+        )
+        if self.dir:
+            self.save(p, elapsed)
+        if self.plateau and plateaued(
+            self.norm(np.stack(curves["eval_return"], axis=1)), *self.plateau
+        ):
+            self.stopped_at = p.iteration
+            self.log(f"  {self.algo:<9} plateaued: stopped at iteration {self.stopped_at}")
+            return True
+        return False
+
+    def save(self, p: Progress, elapsed: float) -> None:
+        """The state after this chunk and the curves so far (``curves.json``)."""
+        checkpoints.save(self.dir / "state", p.iteration, p.state, keep=1)
+        curves = {
+            k: [np.asarray(x).tolist() for x in v] if k != "eval_iteration" else v
+            for k, v in self.curves.items()
+        }
+        (self.dir / "curves.json").write_text(json.dumps(dict(run_s=elapsed, curves=curves)))
+
+    def result(self, trainer, loop: LoopResult, eval_keys, init_s: float) -> dict:
+        """What ``sweep_trpo`` returns: the curves, the final returns (a run resumed after
+        its last chunk: that chunk's evaluation again) and the times."""
+        curves = self.curves
+        if not curves["eval_return"]:
+            raise SystemExit("nothing to evaluate: --iterations is below one chunk")
+        ret, ret_det = loop.eval_returns, loop.eval_returns_deterministic
+        if ret is None:  # resumed after the last chunk: the same evaluation as that chunk's
+            last = len(curves["eval_return"]) - 1
+            ret, ret_det = trainer.evaluate_modes(loop.state, fold_keys(eval_keys, last))
+        return dict(
+            final_returns=np.asarray(ret),
+            final_returns_deterministic=np.asarray(ret_det),
+            train_return=np.concatenate(curves["train_return"], axis=1),
+            mmd2=np.concatenate(curves["mmd2"], axis=1) if curves["mmd2"] else None,
+            eval_curve=np.stack(curves["eval_return"], axis=1),
+            eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
+            eval_iteration=curves["eval_iteration"],
+            compile_s=init_s + loop.compile_s,
+            run_s=self.run_s_before + loop.wall_s,
+            complete=loop.stopped != "deadline",
+            stopped_at=self.stopped_at,
+        )
+
+
+def fold_keys(keys, data: int):
+    """``fold_in(key, data)`` of every key of ``keys [R, 2]``."""
+    return jax.vmap(lambda k: jax.random.fold_in(k, data))(keys)
+
+
+def wall_budget(algo: str, max_minutes: float | None) -> list[Deadline]:
+    """``--max-minutes``: the wall time of this call's chunks, evaluations included."""
+    if max_minutes is None:
+        return []
+    message = f"  {algo:<9} stopped at iteration {{iteration}} (--max-minutes); rerun to continue"
+    return [Deadline(60 * max_minutes, "loop", message=message)]
+
+
 def sweep_trpo(
     config, expert, runs, log, norm, checkpoint_dir=None, max_minutes=None, plateau=None
 ):
@@ -112,98 +228,20 @@ def sweep_trpo(
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
     init_s = time.perf_counter() - t0
-    curves: dict[str, list] = dict(
-        train_return=[], mmd2=[], eval_return=[], eval_return_deterministic=[], eval_iteration=[]
-    )
-    run_s_before, start = 0.0, 0
-    side = Path(checkpoint_dir) / "curves.json" if checkpoint_dir else None
-    if checkpoint_dir and checkpoints.latest_step(Path(checkpoint_dir) / "state") is not None:
-        start, state = checkpoints.restore(Path(checkpoint_dir) / "state", state)
-        state = trainer.place(state)
-        saved = json.loads(side.read_text())
-        curves = {
-            k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
-            for k, v in saved["curves"].items()
-        }
-        # curves saved before the mode was evaluated: NaN for those chunks
-        curves.setdefault("eval_return_deterministic", [])
-        missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
-        nan = np.full(len(runs), np.nan)
-        curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
-        run_s_before = saved["run_s"]
-        log(f"  {config.algo:<9} resumed at iteration {start} from {checkpoint_dir}")
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)
-    stopped_at = None
-
-    def bookkeeping(p: Progress) -> bool:
-        """Curves, the log line, the checkpoint and curves.json; True once plateaued."""
-        nonlocal stopped_at
-        curves["train_return"].append(p.metrics["train_return"])
-        if "mmd2" in p.metrics:
-            curves["mmd2"].append(p.metrics["mmd2"])
-        curves["eval_return"].append(p.eval_returns.mean(axis=1))
-        curves["eval_return_deterministic"].append(p.eval_returns_deterministic.mean(axis=1))
-        curves["eval_iteration"].append(p.iteration)
-        elapsed = run_s_before + p.wall_s
-        log(
-            f"  {config.algo:<9} iter {p.iteration:>4}/{config.iterations}  "
-            f"eval {p.eval_returns_deterministic.mean():8.1f} mode, "
-            f"{p.eval_returns.mean():8.1f} sampled  ({elapsed:6.1f} s)"
-        )
-        if checkpoint_dir:
-            checkpoints.save(Path(checkpoint_dir) / "state", p.iteration, p.state, keep=1)
-            side.write_text(
-                json.dumps(
-                    dict(
-                        run_s=elapsed,
-                        curves={
-                            k: [np.asarray(x).tolist() for x in v] if k != "eval_iteration" else v
-                            for k, v in curves.items()
-                        },
-                    )
-                )
-            )
-        if plateau and plateaued(norm(np.stack(curves["eval_return"], axis=1)), *plateau):
-            stopped_at = p.iteration
-            log(f"  {config.algo:<9} plateaued: stopped at iteration {stopped_at}")
-            return True
-        return False
-
-    budget = []
-    if max_minutes is not None:  # wall time of this call's chunks, evaluations included
-        message = f"  {config.algo:<9} stopped at iteration {{iteration}} (--max-minutes); rerun to continue"
-        budget.append(Deadline(60 * max_minutes, "loop", message=message))
+    book = SweepBook(config.algo, config.iterations, log, norm, checkpoint_dir, plateau)
+    start, state = book.resume(trainer, state, len(runs))
+    eval_keys = fold_keys(keys, 99)
     loop = run_chunks(
         trainer,
         state,
-        eval_keys=lambda c, it: jax.vmap(lambda k: jax.random.fold_in(k, c))(eval_keys),
+        eval_keys=lambda c, it: fold_keys(eval_keys, c),
         first_chunk=start // trainer.chunk_size,
-        deadlines=budget,
-        hooks=[bookkeeping],
+        deadlines=wall_budget(config.algo, max_minutes),
+        hooks=[book],
         log=log,
         check_finite=False,
     )
-    if not curves["eval_return"]:
-        raise SystemExit("nothing to evaluate: --iterations is below one chunk")
-    ret, ret_det = loop.eval_returns, loop.eval_returns_deterministic
-    if ret is None:  # resumed after the last chunk: the same evaluation as that chunk's
-        last = len(curves["eval_return"]) - 1
-        ret, ret_det = trainer.evaluate_modes(
-            loop.state, jax.vmap(lambda k: jax.random.fold_in(k, last))(eval_keys)
-        )
-    return dict(
-        final_returns=np.asarray(ret),
-        final_returns_deterministic=np.asarray(ret_det),
-        train_return=np.concatenate(curves["train_return"], axis=1),
-        mmd2=np.concatenate(curves["mmd2"], axis=1) if curves["mmd2"] else None,
-        eval_curve=np.stack(curves["eval_return"], axis=1),
-        eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
-        eval_iteration=curves["eval_iteration"],
-        compile_s=init_s + loop.compile_s,
-        run_s=run_s_before + loop.wall_s,
-        complete=loop.stopped != "deadline",
-        stopped_at=stopped_at,
-    )
+    return book.result(trainer, loop, eval_keys, init_s)
 
 
 def sweep_bc(config, expert, runs, log):
