@@ -22,20 +22,6 @@ import numpy as np
 from gmmil_jax import distributed
 from gmmil_jax.trainer import Trainer, TrainState
 
-__all__ = [
-    "CHECKED_METRICS",
-    "LIKELY_CAUSE",
-    "ZERO_BANDWIDTH_CAUSE",
-    "Deadline",
-    "Hook",
-    "LoopResult",
-    "Progress",
-    "TrainingDivergedError",
-    "first_bad_quantity",
-    "run_chunks",
-    "to_host",
-]
-
 
 class TrainingDivergedError(RuntimeError):
     """A non-finite value appeared; the last good checkpoint is kept."""
