@@ -8,26 +8,32 @@ random subsampling offsets and its own PRNG key, padded to a common expert-set s
 (padding rows weigh 0). One compiled chunk then trains all of them. BC fits all runs in
 one vmapped program as well. Writes ``<out>/<task>.json``: raw and normalised returns
 per algorithm, size and seed, learning curves (train return, eval return per chunk,
-MMD²), wall and compile times, device, versions, commit and the full configs.
+MMD²), wall and compile times, device, versions, commit and the full configs. The runs
+of one algorithm are ``sweep_runs.py``; this file is the command line and the results file.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gmmil_jax import checkpoints, data, experts
-from gmmil_jax.bc import make_bc
-from gmmil_jax.config import preset, to_dict
-from gmmil_jax.loop import Deadline, LoopResult, Progress, run_chunks
-from gmmil_jax.runs import CODE_PATHS, environment_info
-from gmmil_jax.trainer import Trainer
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # its siblings, also when loaded by path
+from sweep_runs import (  # noqa: E402, F401 (plateaued, SweepBook: reached as sweep.* too)
+    SweepBook,
+    plateaued,
+    stacked_expert,
+    sweep_bc,
+    sweep_trpo,
+)
+
+from gmmil_jax import experts  # noqa: E402
+from gmmil_jax.config import preset, to_dict  # noqa: E402
+from gmmil_jax.runs import CODE_PATHS, environment_info  # noqa: E402
 
 TRPO_ALGOS = ("gmmil", "gmmil-is", "gail", "fem", "gtal")
 # The protocol's dataset sizes (hyperparameters.md); other tasks default to the classic ones.
@@ -61,219 +67,6 @@ def algo_settings(name: str) -> tuple[str, dict]:
             return "gail", dict(gail={"lr": lr})
     known = ", ".join([*TRPO_ALGOS, "bc", *_VARIANTS, "gail-lr<rate>"])
     raise SystemExit(f"unknown algorithm '{name}'; choose from {known}")
-
-
-def plateaued(norm_curve: np.ndarray, window: int, tol: float) -> bool:
-    """Whether every run's normalised eval return ``[R, evaluations]`` varied by less
-    than ``tol`` (max − min) over its last ``window`` evaluations."""
-    if window <= 0 or norm_curve.shape[1] < window:
-        return False
-    last = norm_curve[:, -window:]
-    return bool(np.all(last.max(axis=1) - last.min(axis=1) < tol))
-
-
-def stacked_expert(task: str, sizes: list[int], seeds: list[int], subsample: int):
-    """ExpertData ``[R, M, …]`` for runs (size, seed), R = len(sizes)·len(seeds)."""
-    demos = experts.load_demos(task)
-    parts, runs = [], []
-    for n in sizes:
-        d = demos.take(n)
-        for s in seeds:
-            parts.append(data.expert_data(d, subsample, [1000 * n + s]))
-            runs.append((n, s))
-    m = max(p.obs.shape[1] for p in parts)
-
-    def pad(a):
-        width = [(0, 0), (0, m - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
-        return np.pad(a, width)
-
-    stacked = data.ExpertData(
-        obs=np.concatenate([pad(p.obs) for p in parts]),
-        actions=np.concatenate([pad(p.actions) for p in parts]),
-        weights=np.concatenate([pad(p.weights) for p in parts]),
-    )
-    return stacked, runs
-
-
-def run_keys(runs):
-    return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(s), n) for n, s in runs])
-
-
-class SweepBook:
-    """The sweep's hook and its books: per-chunk curves, the log line, the checkpoint and
-    ``curves.json`` in ``checkpoint_dir`` (resumed from there), the plateau stop.
-
-    ``curves``: ``train_return`` and ``mmd2`` ``[R, K]`` a chunk, ``eval_return`` and
-    ``eval_return_deterministic`` ``[R]`` an evaluation, ``eval_iteration`` its iteration.
-    """
-
-    def __init__(self, algo, iterations, log, norm, checkpoint_dir=None, plateau=None):
-        self.algo, self.iterations, self.log = algo, iterations, log
-        self.norm, self.plateau = norm, plateau
-        self.dir = Path(checkpoint_dir) if checkpoint_dir else None
-        names = (
-            "train_return",
-            "mmd2",
-            "eval_return",
-            "eval_return_deterministic",
-            "eval_iteration",
-        )
-        self.curves: dict[str, list] = {name: [] for name in names}
-        self.run_s_before = 0.0
-        self.stopped_at = None
-
-    def resume(self, trainer, state, num_runs):
-        """``(start iteration, state)``: the checkpoint and curves saved in ``checkpoint_dir``,
-        or ``(0, state)`` where there are none."""
-        if not self.dir or checkpoints.latest_step(self.dir / "state") is None:
-            return 0, state
-        start, state = checkpoints.restore(self.dir / "state", state)
-        state = trainer.place(state)
-        saved = json.loads((self.dir / "curves.json").read_text())
-        curves = {
-            k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
-            for k, v in saved["curves"].items()
-        }
-        # curves saved before the mode was evaluated: NaN for those chunks
-        curves.setdefault("eval_return_deterministic", [])
-        missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
-        nan = np.full(num_runs, np.nan)
-        curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
-        self.curves, self.run_s_before = curves, saved["run_s"]
-        self.log(f"  {self.algo:<9} resumed at iteration {start} from {self.dir}")
-        return start, state
-
-    def __call__(self, p: Progress) -> bool:
-        """Curves, the log line, the checkpoint and curves.json; True once plateaued."""
-        curves = self.curves
-        curves["train_return"].append(p.metrics["train_return"])
-        if "mmd2" in p.metrics:
-            curves["mmd2"].append(p.metrics["mmd2"])
-        curves["eval_return"].append(p.eval_returns.mean(axis=1))
-        curves["eval_return_deterministic"].append(p.eval_returns_deterministic.mean(axis=1))
-        curves["eval_iteration"].append(p.iteration)
-        elapsed = self.run_s_before + p.wall_s
-        self.log(
-            f"  {self.algo:<9} iter {p.iteration:>4}/{self.iterations}  "
-            f"eval {p.eval_returns_deterministic.mean():8.1f} mode, "
-            f"{p.eval_returns.mean():8.1f} sampled  ({elapsed:6.1f} s)"
-        )
-        if self.dir:
-            self.save(p, elapsed)
-        if self.plateau and plateaued(
-            self.norm(np.stack(curves["eval_return"], axis=1)), *self.plateau
-        ):
-            self.stopped_at = p.iteration
-            self.log(f"  {self.algo:<9} plateaued: stopped at iteration {self.stopped_at}")
-            return True
-        return False
-
-    def save(self, p: Progress, elapsed: float) -> None:
-        """The state after this chunk and the curves so far (``curves.json``)."""
-        checkpoints.save(self.dir / "state", p.iteration, p.state, keep=1)
-        curves = {
-            k: [np.asarray(x).tolist() for x in v] if k != "eval_iteration" else v
-            for k, v in self.curves.items()
-        }
-        (self.dir / "curves.json").write_text(json.dumps(dict(run_s=elapsed, curves=curves)))
-
-    def result(self, trainer, loop: LoopResult, eval_keys, init_s: float) -> dict:
-        """What ``sweep_trpo`` returns: the curves, the final returns (a run resumed after
-        its last chunk: that chunk's evaluation again) and the times."""
-        curves = self.curves
-        if not curves["eval_return"]:
-            raise SystemExit("nothing to evaluate: --iterations is below one chunk")
-        ret, ret_det = loop.eval_returns, loop.eval_returns_deterministic
-        if ret is None:  # resumed after the last chunk: the same evaluation as that chunk's
-            last = len(curves["eval_return"]) - 1
-            ret, ret_det = trainer.evaluate_modes(loop.state, fold_keys(eval_keys, last))
-        return dict(
-            final_returns=np.asarray(ret),
-            final_returns_deterministic=np.asarray(ret_det),
-            train_return=np.concatenate(curves["train_return"], axis=1),
-            mmd2=np.concatenate(curves["mmd2"], axis=1) if curves["mmd2"] else None,
-            eval_curve=np.stack(curves["eval_return"], axis=1),
-            eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
-            eval_iteration=curves["eval_iteration"],
-            compile_s=init_s + loop.compile_s,
-            run_s=self.run_s_before + loop.wall_s,
-            complete=loop.stopped != "deadline",
-            stopped_at=self.stopped_at,
-        )
-
-
-def fold_keys(keys, data: int):
-    """``fold_in(key, data)`` of every key of ``keys [R, 2]``."""
-    return jax.vmap(lambda k: jax.random.fold_in(k, data))(keys)
-
-
-def wall_budget(algo: str, max_minutes: float | None) -> list[Deadline]:
-    """``--max-minutes``: the wall time of this call's chunks, evaluations included."""
-    if max_minutes is None:
-        return []
-    message = f"  {algo:<9} stopped at iteration {{iteration}} (--max-minutes); rerun to continue"
-    return [Deadline(60 * max_minutes, "loop", message=message)]
-
-
-def sweep_trpo(
-    config, expert, runs, log, norm, checkpoint_dir=None, max_minutes=None, plateau=None
-):
-    """Train all ``runs`` of one algorithm as one vmapped program; chunk by chunk, with
-    evaluation after each. ``norm`` maps returns to normalised scores (for ``plateau``).
-    Returns the curves and final returns, ``complete`` False when stopped by
-    ``max_minutes`` (state and curves then wait in ``checkpoint_dir``). No NaN check: a
-    run that diverges must not end the others (its NaN returns show in the results)."""
-    trainer = Trainer(config)
-    keys = run_keys(runs)
-    t0 = time.perf_counter()
-    state = trainer.init(keys, expert)
-    init_s = time.perf_counter() - t0
-    book = SweepBook(config.algo, config.iterations, log, norm, checkpoint_dir, plateau)
-    start, state = book.resume(trainer, state, len(runs))
-    eval_keys = fold_keys(keys, 99)
-    loop = run_chunks(
-        trainer,
-        state,
-        eval_keys=lambda c, it: fold_keys(eval_keys, c),
-        first_chunk=start // trainer.chunk_size,
-        deadlines=wall_budget(config.algo, max_minutes),
-        hooks=[book],
-        log=log,
-        check_finite=False,
-    )
-    return book.result(trainer, loop, eval_keys, init_s)
-
-
-def sweep_bc(config, expert, runs, log):
-    _, train_one, evaluate_one = make_bc(config)
-    keys = run_keys(runs)
-    t0 = time.perf_counter()
-    fit = jax.jit(jax.vmap(train_one))
-    compiled = fit.lower(keys, expert).compile()
-    compile_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    result = compiled(keys, expert)
-    jax.block_until_ready(result)
-    returns, returns_det = (
-        np.asarray(r)
-        for r in jax.jit(jax.vmap(evaluate_one))(
-            result, jax.vmap(lambda k: jax.random.fold_in(k, 99))(keys)
-        )
-    )
-    run_s = time.perf_counter() - t1
-    log(
-        f"  bc        {config.bc.steps} steps  eval {returns_det.mean():8.1f} mode, "
-        f"{returns.mean():8.1f} sampled  ({run_s:6.1f} s)"
-    )
-    return dict(
-        final_returns=returns,
-        final_returns_deterministic=returns_det,
-        compile_s=compile_s,
-        run_s=run_s,
-        val_losses=np.asarray(result.val_losses),
-        val_accuracies=np.asarray(result.val_accuracies),
-        best_step=np.asarray(result.best_step),
-    )
 
 
 def main() -> None:
