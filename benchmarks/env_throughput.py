@@ -21,7 +21,10 @@ the ceiling is bare ``mujoco.rollout.rollout`` on the same batch, the same start
 and thread count, all ``T × frame_skip`` physics steps in one call with the actions held
 over each frame skip (``rollout_c``: nothing but the C engine's own threaded loop);
 ``mujoco_over_rollout`` is ours' fraction of it, ``mujoco_over_mjx`` the speed of the C
-backend against MJX's ``ours`` at the same batch on the same machine. ``--mjx-length``
+backend against MJX's ``ours`` at the same batch on the same machine. The C backend runs
+with MuJoCo's profiling timer off (``cengine.c``); ``rollout_c_untimed`` is the same bare
+rollout with it off too (``mjcb_time`` unset during the call), the stricter ceiling, and
+``ours_over_raw_untimed`` / ``ours_over_raw_cpu_untimed`` ours' fraction of it. ``--mjx-length``
 shortens MJX's scans (a MuJoCo task on MJX steps at tens to hundreds of steps/s on a CPU).
 
 ``--physics faithful fast`` times each (task, batch) under both physics profiles
@@ -36,9 +39,11 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import ctypes
 import json
 import os
 import time
+from pathlib import Path
 
 import jax
 import mujoco
@@ -134,6 +139,24 @@ def _bare_rollout(raw_task, state, key, num_envs: int, length: int):
     return fn, (start, control)
 
 
+def _untimed(fn):
+    """``fn`` with MuJoCo's profiling timer (``mjcb_time``, installed by the ``mujoco``
+    Python bindings) unset during each call, as the C backend runs its batches."""
+    root = Path(mujoco.__file__).parent
+    lib = next(p for p in sorted(root.iterdir()) if p.name.startswith("libmujoco."))
+    lib = ctypes.CDLL(str(lib))
+    timer = ctypes.c_void_p.in_dll(lib, "mjcb_time")
+
+    def run(*args):
+        saved, timer.value = timer.value, None
+        try:
+            return fn(*args)
+        finally:
+            timer.value = saved
+
+    return run
+
+
 def compile_all(jobs: list[dict], threads: int, skip_raw_mjx: bool = False) -> None:
     """Compile every scan, ``threads`` at a time (XLA compiles outside the GIL)."""
     work = [
@@ -182,6 +205,12 @@ def time_job(job: dict, repeats: int) -> dict:
         c_raw = best_cpu_time(job["raw_compiled"], *job["raw"][1], repeats=repeats)
         row["ours"]["cpu_s"], row[raw_name]["cpu_s"] = c_ours, c_raw
         row["ours_over_raw_cpu"] = c_raw / c_ours
+        untimed = _untimed(job["raw_compiled"])
+        t_u = best_time(untimed, *job["raw"][1], repeats=repeats)
+        c_u = best_cpu_time(untimed, *job["raw"][1], repeats=repeats)
+        row["rollout_c_untimed"] = dict(seconds=t_u, steps_per_s=steps / t_u, cpu_s=c_u)
+        row["ours_over_raw_untimed"] = t_u / t_ours
+        row["ours_over_raw_cpu_untimed"] = c_u / c_ours
     if "candidate_contacts" in job:
         row["candidate_contacts"] = job["candidate_contacts"]
     return row
@@ -278,6 +307,12 @@ def main() -> None:
                     f"{label} {r[raw_name]['steps_per_s']:>12,.0f} steps/s   "
                     f"ours/raw {r['ours_over_raw']:.2f}"
                     + (f" (CPU time {r['ours_over_raw_cpu']:.2f})   " if "ours_over_raw_cpu" in r else "   ")
+                    + (
+                        f"untimed rollout: ours/raw {r['ours_over_raw_untimed']:.2f} "
+                        f"(CPU time {r['ours_over_raw_cpu_untimed']:.2f})   "
+                        if "ours_over_raw_untimed" in r
+                        else ""
+                    )
                     + f"(compile {r['ours']['compile_s']:.1f} s / {r[raw_name]['compile_s']:.1f} s)",
                     flush=True,
                 )
@@ -289,6 +324,8 @@ def main() -> None:
                     c, m = by_backend["mujoco"], by_backend["mjx"]
                     row["mujoco_over_rollout"] = c["ours_over_raw"]
                     row["mujoco_over_rollout_cpu"] = c["ours_over_raw_cpu"]
+                    row["mujoco_over_rollout_untimed"] = c["ours_over_raw_untimed"]
+                    row["mujoco_over_rollout_cpu_untimed"] = c["ours_over_raw_cpu_untimed"]
                     row["mujoco_over_mjx"] = c["ours"]["steps_per_s"] / m["ours"]["steps_per_s"]
                     print(
                         f"{task:<12} B={b:<6} C backend: {row['mujoco_over_rollout']:.2f} of bare "

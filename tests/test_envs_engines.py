@@ -182,6 +182,46 @@ def test_c_loop_equals_the_python_loop_bit_for_bit(name):
         state = np.asarray(d_n.state)
 
 
+@pytest.mark.parametrize("name", ["hopper", "humanoid"])
+def test_ffi_targets_equal_the_python_loop_bit_for_bit(name):
+    """The XLA FFI targets (cengine_ffi.cc), called from compiled code under one and two
+    ``vmap``s and unbatched, give the Python loop's reset and step to the bit."""
+    from gmmil_jax.envs import engines
+
+    if engines.ffi_library() is None:
+        pytest.skip("no C++ compiler: the C loop goes through jax.pure_callback")
+    task = MUJOCO_TASKS[name](backend="mujoco")
+    ffi, python = (
+        CEngine(task.mj_model, name, task.frame_skip, task.host_fields, task.needs_cfrc_ext)
+        for _ in range(2)
+    )
+    python._native = None  # its host functions step in Python (its _call is not used)
+    assert ffi._slot is not None
+    n = 37
+    q, v = jax.vmap(task.sample_qpos_qvel)(jax.random.split(jax.random.key(1), n))
+    mask = np.arange(n) % 3 != 0
+
+    def same(ours, ref):
+        for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(ref), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), b)
+
+    reset = jax.jit(jax.vmap(ffi.reset_if))
+    same(reset(jnp.asarray(mask), q, v), python._host_forward(mask, np.asarray(q), np.asarray(v)))
+    data = reset(jnp.ones(n, bool), q, v)
+    step = jax.jit(jax.vmap(ffi.step))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        act = rng.uniform(task.spec.action_low, task.spec.action_high, (n, task.action_size))
+        act = act.astype(np.float32)
+        ref = python._host_step(np.asarray(data.state), act)
+        same(step(data, act), ref)
+        same(jax.jit(jax.vmap(jax.vmap(ffi.step)))(*jax.tree.map(lambda x: x[None], (data, act))),
+             jax.tree.map(lambda x: x[None], ref))  # fmt: skip
+        same(jax.jit(ffi.step)(*jax.tree.map(lambda x: x[5], (data, act))),
+             jax.tree.map(lambda x: x[5], ref))  # fmt: skip
+        data = step(data, act)
+
+
 def test_a_diverging_simulation_inside_a_run_stops_it_with_one_line(tmp_path, monkeypatch, capsys):
     """``python -m gmmil_jax.run`` on hopper (C engine): a copy's velocity blown up inside a
     compiled chunk makes MuJoCo itself report the divergence; the command answers with
@@ -198,15 +238,14 @@ def test_a_diverging_simulation_inside_a_run_stops_it_with_one_line(tmp_path, mo
     before = digest(ckpt)
     capsys.readouterr()
 
-    real = engines.CEngine._host_step
+    real = engines.CEngine.step
+    huge = jnp.asarray(np.array([1e30]).view(np.uint32))  # float64 1e30 as its two words
 
-    def diverging(self, state, action):  # the first step after the resume: copy 0 explodes
-        state = np.array(state)
-        vec = state.reshape(-1, state.shape[-1])[0].view(np.float64)
-        vec[1 + self.model.nq + 2] = 1e30  # qvel[2] (the state vector starts with time)
-        return real(self, state, action)
+    def diverging(self, data, action):  # every step after the resume: every copy explodes
+        i = 1 + self.model.nq + 2  # qvel[2] (the state vector starts with time)
+        return real(self, data.replace(state=data.state.at[2 * i : 2 * i + 2].set(huge)), action)
 
-    monkeypatch.setattr(engines.CEngine, "_host_step", diverging)
+    monkeypatch.setattr(engines.CEngine, "step", diverging)
     run_cli._RUN.clear()
     rc = run_cli.main(["--run-dir", str(tmp_path), "--resume", "h", "--iterations", "3"])
     err = capsys.readouterr().err.strip().splitlines()

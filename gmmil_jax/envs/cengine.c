@@ -12,6 +12,12 @@
  * exactly the calls of the Python loop in engines.py (and of gymnasium's step/reset).
  * Returns the number of threads whose mjData recorded a BADQPOS/BADQVEL/BADQACC warning
  * during the call (the simulation diverged); 0 when all is well.
+ *
+ * MuJoCo's profiling timer is off while a batch runs: the `mujoco` Python bindings install
+ * `mjcb_time` (a clock read), which every mj_step calls at each of its ~20 timed stages to
+ * fill `d->timer`, profiling figures that nothing here reads and that are no part of the
+ * physics state; on small models those clock reads were a third of a step's CPU time.
+ * The last batch to finish puts the callback back.
  */
 #include <mujoco/mujoco.h>
 #include <pthread.h>
@@ -68,6 +74,25 @@ static int warnings(const mjData* d) {
          d->warning[mjWARN_BADQACC].number;
 }
 
+static pthread_mutex_t timer_lock = PTHREAD_MUTEX_INITIALIZER;
+static int timer_users = 0;
+static mjfTime saved_timer = 0;
+
+static void timer_off(void) {
+  pthread_mutex_lock(&timer_lock);
+  if (timer_users++ == 0) {
+    saved_timer = mjcb_time;
+    mjcb_time = 0;
+  }
+  pthread_mutex_unlock(&timer_lock);
+}
+
+static void timer_back(void) {
+  pthread_mutex_lock(&timer_lock);
+  if (--timer_users == 0) mjcb_time = saved_timer;
+  pthread_mutex_unlock(&timer_lock);
+}
+
 static void read_out(Job* j, long i) {
   mj_getState(j->m, j->d, j->state_out + i * j->nstate, j->spec);
   for (int f = 0; f < F_N; f++) {
@@ -117,6 +142,7 @@ int gmmil_batch(const mjModel* m, mjData* const* datas, int nthreads, long n, in
              nstate, state_in, ctrl, mask, qpos, qvel, state_out, fields, 0};
     jobs[t] = j;
   }
+  timer_off();
   for (int t = 1; t < nthreads; t++) pthread_create(&threads[t], 0, run, &jobs[t]);
   run(&jobs[0]);
   int unstable = jobs[0].unstable;
@@ -124,5 +150,6 @@ int gmmil_batch(const mjModel* m, mjData* const* datas, int nthreads, long n, in
     pthread_join(threads[t], 0);
     unstable += jobs[t].unstable;
   }
+  timer_back();
   return unstable;
 }

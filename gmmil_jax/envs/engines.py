@@ -10,10 +10,10 @@ backend   what integrates
 ========  ==========================================================================
 ``mjx``   ``mjx.step`` × frame_skip (float32, compiled, vmapped; built for accelerators)
 ``mujoco``  MuJoCo's C engine, the one gymnasium steps (float64), called from inside the
-          compiled program: one ``jax.pure_callback`` per batched env step, whatever the
-          batch (environments × vmapped runs), stepping every copy with ``mj_step(nstep=
+          compiled program: one host call per batched env step, whatever the batch
+          (environments × vmapped runs), stepping every copy with ``mj_step(nstep=
           frame_skip)`` (+ ``mj_rnePostConstraint`` where ``cfrc_ext`` is observed, as
-          gymnasium's ``do_simulation``) on a thread pool of one thread per core
+          gymnasium's ``do_simulation``) on one thread per core
 ``auto``  ``mujoco`` where JAX's default platform is the CPU, else ``mjx``
 ========  ==========================================================================
 
@@ -29,8 +29,11 @@ checkpoints and ``vmap`` treat the state like any other array.
 The loop over copies runs in C where a C compiler is found (``cengine.c``, built on first
 use against the installed ``mujoco`` wheel's headers and library, cached under
 ``~/.cache/gmmil_jax/cengine``; the same MuJoCo calls in the same order as the Python
-loop, which stays as the fallback and as the reference it is tested against).
-``GMMIL_CENGINE=python`` forces the Python loop.
+loop, which stays as the fallback and as the reference it is tested against). Where a
+C++ compiler is found too, the host call is an XLA FFI target (``cengine_ffi.cc``: the
+same C loop, handed XLA's own buffers; no Python, no copies per step), else a
+``jax.pure_callback`` into the C loop through ctypes. ``GMMIL_CENGINE=callback`` forces
+the callback, ``GMMIL_CENGINE=python`` the Python loop (through the callback).
 
 Resets go through the host only for the copies that need one: ``reset_if(key, done)``
 samples ``(qpos, qvel)`` in JAX and runs ``mj_resetData`` + ``mj_forward`` on the rows
@@ -49,6 +52,7 @@ import os
 import subprocess
 import threading
 import warnings
+import weakref
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
@@ -137,27 +141,74 @@ def native_loop():
     return fn
 
 
-def _build_native():
-    src = Path(__file__).with_name("cengine.c")
+def _compiled(src: Path, suffix: bytes, compiler: list[str], flags: list[str]) -> Path:
+    """``src`` built into a shared object under the cache, once per source and versions."""
     root = Path(mujoco.__file__).parent
     lib = next(p for p in sorted(root.iterdir()) if p.name.startswith("libmujoco."))
-    key = hashlib.sha256(
-        src.read_bytes() + mujoco.__version__.encode() + str(lib).encode()
-    ).hexdigest()[:16]
+    digest = hashlib.sha256(src.read_bytes() + suffix + mujoco.__version__.encode())
+    digest.update(str(lib).encode())
     cache = Path(os.environ.get("GMMIL_CACHE", Path.home() / ".cache" / "gmmil_jax"))
-    so = cache / "cengine" / f"cengine-{key}.so"
+    so = cache / "cengine" / f"{src.stem}-{digest.hexdigest()[:16]}.so"
     if not so.exists():
         so.parent.mkdir(parents=True, exist_ok=True)
         tmp = so.with_name(f"{so.name}.{os.getpid()}.tmp")
-        cmd = [os.environ.get("CC", "cc"), "-O2", "-shared", "-fPIC", "-I", str(root / "include")]
+        cmd = [*compiler, "-O2", "-shared", "-fPIC", "-I", str(root / "include"), *flags]
         cmd += [str(src), "-o", str(tmp), str(lib), f"-Wl,-rpath,{root}", "-lpthread"]
         subprocess.run(cmd, check=True, capture_output=True)
         os.replace(tmp, so)  # atomic: concurrent builders never load a half-written file
+    return so
+
+
+def _build_native():
+    src = Path(__file__).with_name("cengine.c")
+    so = _compiled(src, b"", [os.environ.get("CC", "cc")], [])
     fn = ctypes.CDLL(str(so)).gmmil_batch
     p, i, l = ctypes.c_void_p, ctypes.c_int, ctypes.c_long
     fn.argtypes = [p, p, i, l, i, i, i, i, i, p, p, p, p, p, p, p]
     fn.restype = i
     return fn
+
+
+_FFI: list = []  # [ctypes library or None], filled on first use
+
+FFI_STEP, FFI_RESET = "gmmil_cengine_step", "gmmil_cengine_reset"
+
+
+def ffi_library():
+    """The batched step and reset as XLA FFI targets (``cengine_ffi.cc``: ``cengine.c``
+    behind XLA's FFI, no Python per call), built and registered once; ``None`` (with one
+    warning) where no C++ compiler works, or with ``GMMIL_CENGINE=python`` / ``callback``
+    (the C loop through ``jax.pure_callback``, as before the FFI targets)."""
+    if _FFI:
+        return _FFI[0]
+    lib = None
+    if native_loop() is not None and os.environ.get("GMMIL_CENGINE", "").lower() != "callback":
+        here = Path(__file__).parent
+        try:
+            so = _compiled(
+                here / "cengine_ffi.cc",
+                (here / "cengine.c").read_bytes() + jax.__version__.encode(),
+                [os.environ.get("CXX", "c++"), "-std=c++17"],
+                ["-I", str(here), "-I", jax.ffi.include_dir()],
+            )
+            lib = ctypes.CDLL(str(so))
+            lib.gmmil_register.argtypes = [ctypes.c_void_p, ctypes.c_void_p] + [ctypes.c_int] * 5
+            lib.gmmil_register.argtypes += [ctypes.c_char_p]
+            lib.gmmil_register.restype = ctypes.c_int
+            lib.gmmil_unregister.argtypes, lib.gmmil_unregister.restype = [ctypes.c_int], None
+            jax.ffi.register_ffi_target(FFI_STEP, jax.ffi.pycapsule(lib.GmmilStep), "cpu")
+            jax.ffi.register_ffi_target(FFI_RESET, jax.ffi.pycapsule(lib.GmmilReset), "cpu")
+        except (OSError, subprocess.CalledProcessError) as err:
+            detail = getattr(err, "stderr", b"") or b""
+            warnings.warn(
+                "gmmil_jax: the XLA FFI targets of the 'mujoco' backend could not be built "
+                f"({type(err).__name__}: {detail.decode(errors='replace').strip()[:200] or err}); "
+                "calling the C loop through jax.pure_callback instead (slower for small batches)",
+                stacklevel=2,
+            )
+            lib = None
+    _FFI.append(lib)
+    return lib
 
 
 def check_backend(backend: str) -> None:
@@ -213,10 +264,10 @@ class CEngine:
     """MuJoCo's C engine behind pure JAX functions of one copy (batched by ``vmap``).
 
     ``forward(qpos, qvel) -> HostData``, ``reset_if(done, qpos, qvel) -> HostData`` and
-    ``step(data, action) -> HostData`` are ``jax.pure_callback``s with
-    ``vmap_method="broadcast_all"``: under any number of ``vmap``s they make one host call
-    with every copy's rows, which this class splits over ``num_threads`` threads (default:
-    one per core), each with its own ``MjData``.
+    ``step(data, action) -> HostData`` are FFI calls (``jax.ffi.ffi_call``; else
+    ``jax.pure_callback``s) with ``vmap_method="broadcast_all"``: under any number of
+    ``vmap``s they make one host call with every copy's rows, which are split over
+    ``num_threads`` threads (default: one per core), each with its own ``MjData``.
     """
 
     def __init__(
@@ -252,6 +303,16 @@ class CEngine:
         self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         # Callbacks of different devices (several CPU devices) may run at once: one at a time.
         self._lock = threading.Lock()
+        self._slot = None  # this engine's slot in the FFI library (None: pure_callback)
+        lib = ffi_library() if self._native is not None else None
+        if lib is not None:
+            self._slot = lib.gmmil_register(
+                model._address, self._data_ptrs, self.num_threads, self.frame_skip,
+                int(self.rne_post_constraint), int(STATE_SPEC), self.state_size,
+                task.encode(),
+            )  # fmt: skip
+            # Before the MjData go: a stale slot number then fails instead of stepping them.
+            weakref.finalize(self, lib.gmmil_unregister, self._slot)
 
     # --- shapes --------------------------------------------------------------------
     def _result_shapes(self, batch: tuple[int, ...]) -> HostData:
@@ -383,25 +444,26 @@ class CEngine:
 
     def reset_if(self, done: jax.Array, qpos: jax.Array, qvel: jax.Array) -> HostData:
         """``forward`` where ``done`` (bool scalar per copy), zeros elsewhere (host skips them)."""
-        return jax.pure_callback(
-            self._host_forward,
-            self._result_shapes(qpos.shape[:-1]),
-            jnp.asarray(done, bool),
-            jnp.asarray(qpos, jnp.float32),
-            jnp.asarray(qvel, jnp.float32),
-            vmap_method="broadcast_all",
-        )
+        args = (jnp.asarray(done, bool), jnp.asarray(qpos, jnp.float32))
+        args += (jnp.asarray(qvel, jnp.float32),)
+        return self._call(FFI_RESET, self._host_forward, qpos.shape[:-1], args)
 
     def step(self, data: HostData, action: jax.Array) -> HostData:
         """``ctrl = action``; ``mj_step(nstep=frame_skip)``; the post-constraint RNE if used."""
         action = jnp.asarray(action, jnp.float32)
-        return jax.pure_callback(
-            self._host_step,
-            self._result_shapes(action.shape[:-1]),
-            data.state,
-            action,
-            vmap_method="broadcast_all",
-        )
+        return self._call(FFI_STEP, self._host_step, action.shape[:-1], (data.state, action))
+
+    def _call(self, target: str, host_fn, batch: tuple[int, ...], args) -> HostData:
+        """One host call for every copy under any ``vmap``s: the FFI target where built (XLA
+        hands C its buffers), else ``host_fn`` through ``jax.pure_callback``."""
+        shapes = self._result_shapes(batch)
+        if self._slot is None:
+            return jax.pure_callback(host_fn, shapes, *args, vmap_method="broadcast_all")
+        order = ("state",) + HOST_FIELDS
+        out = jax.ffi.ffi_call(
+            target, [getattr(shapes, f) for f in order], vmap_method="broadcast_all"
+        )(*args, slot=np.int64(self._slot))
+        return HostData(**dict(zip(order, out)))
 
     # --- helpers for tests and tools -------------------------------------------------
     def data_from(self, d: mujoco.MjData) -> HostData:
