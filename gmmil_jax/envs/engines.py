@@ -304,7 +304,10 @@ class CEngine:
         # Callbacks of different devices (several CPU devices) may run at once: one at a time.
         self._lock = threading.Lock()
         self._slot = None  # this engine's slot in the FFI library (None: pure_callback)
-        lib = ffi_library() if self._native is not None else None
+        # The FFI targets are CPU ones: on an accelerator ('--backend mujoco' there) the
+        # compiled loop reaches the C loop through jax.pure_callback, which any platform has.
+        on_cpu = jax.default_backend() == "cpu"
+        lib = ffi_library() if self._native is not None and on_cpu else None
         if lib is not None:
             self._slot = lib.gmmil_register(
                 model._address, self._data_ptrs, self.num_threads, self.frame_skip,
