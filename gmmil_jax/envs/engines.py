@@ -27,8 +27,8 @@ gymnasium's trajectory to float64 round-off (``tests/test_envs_engines.py``), an
 checkpoints and ``vmap`` treat the state like any other array.
 
 The loop over copies runs in C where a C compiler is found (``cengine.c``, built on first
-use against the installed ``mujoco`` wheel's headers and library, cached under
-``~/.cache/gmmil_jax/cengine``; the same MuJoCo calls in the same order as the Python
+use against the installed ``mujoco`` wheel's headers and library by ``cbuild.py``, cached
+under ``~/.cache/gmmil_jax/cengine``; the same MuJoCo calls in the same order as the Python
 loop, which stays as the fallback and as the reference it is tested against). Where a
 C++ compiler is found too, the host call is an XLA FFI target (``cengine_ffi.cc``: the
 same C loop, handed XLA's own buffers; no Python, no copies per step), else a
@@ -47,14 +47,10 @@ fails and the host loop stops with its last checkpoint.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import subprocess
 import threading
-import warnings
 import weakref
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import Sequence
 
 import flax.struct
@@ -62,6 +58,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+# The C loop and the FFI targets are built in cbuild.py; re-exported here, where they are used.
+from gmmil_jax.envs.cbuild import FFI_RESET, FFI_STEP, ffi_library, native_loop
 
 __all__ = [
     "BACKENDS",
@@ -115,100 +114,6 @@ def physics_error_message(err: BaseException) -> str | None:
             task = head.rsplit(" ", 1)[-1] if head.endswith(":") else ""
             return f"{task} {line[at:]}".strip()
     return None
-
-
-_NATIVE: list = []  # [ctypes function or None], filled on first use
-
-
-def native_loop():
-    """The C loop over copies (``cengine.c``), built once per source and MuJoCo version;
-    ``None`` (with one warning) where no C compiler works, or with ``GMMIL_CENGINE=python``."""
-    if _NATIVE:
-        return _NATIVE[0]
-    fn = None
-    if os.environ.get("GMMIL_CENGINE", "").lower() != "python":
-        try:
-            fn = _build_native()
-        except (OSError, subprocess.CalledProcessError, StopIteration) as err:
-            detail = getattr(err, "stderr", b"") or b""
-            warnings.warn(
-                "gmmil_jax: the C loop of the 'mujoco' backend could not be built "
-                f"({type(err).__name__}: {detail.decode(errors='replace').strip()[:200] or err}); "
-                "stepping the copies from Python instead (slower for small models)",
-                stacklevel=2,
-            )
-    _NATIVE.append(fn)
-    return fn
-
-
-def _compiled(src: Path, suffix: bytes, compiler: list[str], flags: list[str]) -> Path:
-    """``src`` built into a shared object under the cache, once per source and versions."""
-    root = Path(mujoco.__file__).parent
-    lib = next(p for p in sorted(root.iterdir()) if p.name.startswith("libmujoco."))
-    digest = hashlib.sha256(src.read_bytes() + suffix + mujoco.__version__.encode())
-    digest.update(str(lib).encode())
-    cache = Path(os.environ.get("GMMIL_CACHE", Path.home() / ".cache" / "gmmil_jax"))
-    so = cache / "cengine" / f"{src.stem}-{digest.hexdigest()[:16]}.so"
-    if not so.exists():
-        so.parent.mkdir(parents=True, exist_ok=True)
-        tmp = so.with_name(f"{so.name}.{os.getpid()}.tmp")
-        cmd = [*compiler, "-O2", "-shared", "-fPIC", "-I", str(root / "include"), *flags]
-        cmd += [str(src), "-o", str(tmp), str(lib), f"-Wl,-rpath,{root}", "-lpthread"]
-        subprocess.run(cmd, check=True, capture_output=True)
-        os.replace(tmp, so)  # atomic: concurrent builders never load a half-written file
-    return so
-
-
-def _build_native():
-    src = Path(__file__).with_name("cengine.c")
-    so = _compiled(src, b"", [os.environ.get("CC", "cc")], [])
-    fn = ctypes.CDLL(str(so)).gmmil_batch
-    p, i, l = ctypes.c_void_p, ctypes.c_int, ctypes.c_long
-    fn.argtypes = [p, p, i, l, i, i, i, i, i, p, p, p, p, p, p, p]
-    fn.restype = i
-    return fn
-
-
-_FFI: list = []  # [ctypes library or None], filled on first use
-
-FFI_STEP, FFI_RESET = "gmmil_cengine_step", "gmmil_cengine_reset"
-
-
-def ffi_library():
-    """The batched step and reset as XLA FFI targets (``cengine_ffi.cc``: ``cengine.c``
-    behind XLA's FFI, no Python per call), built and registered once; ``None`` (with one
-    warning) where no C++ compiler works, or with ``GMMIL_CENGINE=python`` / ``callback``
-    (the C loop through ``jax.pure_callback``, as before the FFI targets)."""
-    if _FFI:
-        return _FFI[0]
-    lib = None
-    if native_loop() is not None and os.environ.get("GMMIL_CENGINE", "").lower() != "callback":
-        here = Path(__file__).parent
-        try:
-            so = _compiled(
-                here / "cengine_ffi.cc",
-                (here / "cengine.c").read_bytes() + jax.__version__.encode(),
-                [os.environ.get("CXX", "c++"), "-std=c++17"],
-                ["-I", str(here), "-I", jax.ffi.include_dir()],
-            )
-            lib = ctypes.CDLL(str(so))
-            lib.gmmil_register.argtypes = [ctypes.c_void_p, ctypes.c_void_p] + [ctypes.c_int] * 5
-            lib.gmmil_register.argtypes += [ctypes.c_char_p]
-            lib.gmmil_register.restype = ctypes.c_int
-            lib.gmmil_unregister.argtypes, lib.gmmil_unregister.restype = [ctypes.c_int], None
-            jax.ffi.register_ffi_target(FFI_STEP, jax.ffi.pycapsule(lib.GmmilStep), "cpu")
-            jax.ffi.register_ffi_target(FFI_RESET, jax.ffi.pycapsule(lib.GmmilReset), "cpu")
-        except (OSError, subprocess.CalledProcessError) as err:
-            detail = getattr(err, "stderr", b"") or b""
-            warnings.warn(
-                "gmmil_jax: the XLA FFI targets of the 'mujoco' backend could not be built "
-                f"({type(err).__name__}: {detail.decode(errors='replace').strip()[:200] or err}); "
-                "calling the C loop through jax.pure_callback instead (slower for small batches)",
-                stacklevel=2,
-            )
-            lib = None
-    _FFI.append(lib)
-    return lib
 
 
 def check_backend(backend: str) -> None:
