@@ -394,14 +394,18 @@ MUJOCO_TASKS: dict[str, type[MujocoTask]] = {
 # Env steps/s of ``envs.make(task, B)`` under random actions on the 2-core CPU machine this
 # project is tested on, per backend (benchmarks/env_throughput.py; measured while other
 # jobs ran, so conservative). Used only for the warning before a long MuJoCo run on a CPU.
-# C engine ('mujoco'), B = 1,000, machine loaded ~5x (env-throughput-backends-cpu-cpu.json):
+# C engine ('mujoco'), B = 1,000, after the FFI targets (7d4f4eb), machine loaded 6-7x:
+# benchmarks/results/env-throughput-backends-mujoco-cpu-cpu.json, 'ours_steps_per_s' of the
+# 'r1-after' and 'r2-after' rows, the lower of the two, rounded down (reacher 87,014 /
+# 82,681; halfcheetah 28,639 / 29,820; hopper 15,904 / 18,205; walker2d 8,508 / 13,073;
+# ant 3,952 / 6,138; humanoid 3,249 / 4,579).
 CPU_ENV_STEPS_PER_S_C: dict[str, float] = {
-    "reacher": 15000.0,
-    "halfcheetah": 10000.0,
-    "hopper": 4000.0,
-    "walker2d": 2850.0,
-    "ant": 1880.0,
-    "humanoid": 1100.0,
+    "reacher": 82000.0,
+    "halfcheetah": 28000.0,
+    "hopper": 15000.0,
+    "walker2d": 8500.0,
+    "ant": 3900.0,
+    "humanoid": 3200.0,
 }
 # MJX, B = 128 (env-throughput-cpu-cpu.json):
 CPU_ENV_STEPS_PER_S: dict[str, float] = {
