@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# The accelerator work as one resumable queue (issue 19; the items: benchmarks/gpu_queue.py).
+# The accelerator work as one resumable queue (issue 19; the items: benchmarks/gpu_queue.py,
+# with its siblings gpu_queue_profiles.py (the items' sizes) and gpu_queue_pack.py (what
+# goes back), which it imports from its own folder; the dry run overlays all three).
 #
 # Here, before a hold (commit first: the device runs HEAD, not the shared working tree):
 #   bash /work/shared/tools/device_wheels.sh     # .whl/ (once)

@@ -18,7 +18,10 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "benchmarks" / "gpu_queue.sh"
 # The queue runs a snapshot of HEAD; its own files go on top as they are here, so that
 # the test checks this version of them before it is committed.
-OVERLAY = ["benchmarks/gpu_queue.py", "benchmarks/gpu_queue.sh"]
+OVERLAY = [
+    "benchmarks/gpu_queue.py", "benchmarks/gpu_queue_profiles.py", "benchmarks/gpu_queue_pack.py",
+    "benchmarks/gpu_queue.sh",
+]  # fmt: skip
 
 
 def _git_ok() -> bool:

@@ -1,0 +1,108 @@
+"""The accelerator queue's item sizes (``gpu_queue.py``): ``profile("gpu" | "toy", work)``.
+
+``gpu``: the MuJoCo experts, benchmarks, sweeps and runs at accelerator sizes, each
+narrowed by its environment knob (``QUEUE_EXPERTS``, ``QUEUE_BENCH``, ``QUEUE_SWEEPS``,
+``QUEUE_PLATEAU``, ``QUEUE_CLASSIC``, ``EXPERT_SEEDS``, ``EXPERT_MINUTES``); ``toy``: the
+same items at toy sizes on classic control (the CPU dry run, tests/test_gpu_queue.py).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# Issue 16's targets: 0.9 × GAIL's expert return (reacher: −4.5).
+TARGETS = dict(
+    hopper=0.9 * 3571, walker2d=0.9 * 6717, halfcheetah=0.9 * 4463, ant=0.9 * 4228,
+    humanoid=0.9 * 9575, reacher=-4.5,
+)  # fmt: skip
+MUJOCO = ("hopper", "halfcheetah", "walker2d", "reacher", "ant", "humanoid")
+FIG1_ALGOS = ("gmmil", "gail", "gail-ent", "fem", "gtal", "bc")
+
+
+def profile(name: str, work: Path) -> dict:
+    """The items' sizes: the accelerator's, or the CPU dry run's toy ones."""
+    bench = work / "bench"
+    if name == "gpu":
+        return dict(
+            expert_tasks=os.environ.get("QUEUE_EXPERTS", " ".join(MUJOCO)).split(),
+            expert_args=["--num-seeds", os.environ.get("EXPERT_SEEDS", "3")],
+            expert_minutes=float(os.environ.get("EXPERT_MINUTES", "9")),
+            demos=lambda task: 240 if task == "humanoid" else 25,
+            mem=lambda task: "0.3" if task == "humanoid" else "0.12",
+            targets=TARGETS,
+            bench=[
+                ("env-throughput", 240, ["benchmarks/env_throughput.py", "--env", *MUJOCO,
+                 "--num-envs", "1000", "8000", "--length", "50", "--physics", "faithful",
+                 "fast", "--out", str(bench)]),
+                ("witness", 120, ["benchmarks/witness.py", "--m", "12000", "--block", "2048",
+                 "4096", "8192", "--rff-features", "1024", "--out", str(bench)]),
+                ("witness-d14", 60, ["benchmarks/witness.py", "--m", "1250", "--d", "14",
+                 "--block", "2048", "8192", "--rff-features", "1024", "--out",
+                 str(bench / "d14")]),
+                ("throughput", 150, ["benchmarks/throughput.py", "--env", "hopper", "humanoid",
+                 "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "5",
+                 "--out", str(bench)]),
+                ("profile-gmmil", 150, ["benchmarks/profile_iteration.py", "--env", "hopper",
+                 "humanoid", "--algo", "gmmil", "--out", str(bench)]),
+                ("profile-gail", 150, ["benchmarks/profile_iteration.py", "--env", "hopper",
+                 "humanoid", "--algo", "gail", "--out", str(bench)]),
+            ],  # fmt: skip
+            bench_steps=os.environ.get(
+                "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "
+                "profile-gail").split(),  # a short hold: e.g. QUEUE_BENCH=witness
+            sweep_tasks=os.environ.get(
+                "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
+            ).split(),
+            sweep_args=["--seeds", "3", "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split()],
+            classic=(
+                os.environ.get("QUEUE_CLASSIC", "cartpole acrobot mountaincar").split(),
+                ["--seeds", "7", "--algos",
+                 *os.environ.get("QUEUE_CLASSIC_ALGOS", "gmmil gail gail-ent fem gtal").split()],
+            ),  # fmt: skip
+            fig2=("hopper", ["--sizes", "25", "--algos", "gail-lr0.001", "gail-lr0.1"]),
+            fig4=(("hopper", "halfcheetah"), ["--algos", "gmmil-is", "gail-is"]),
+            peer=True,
+            headline=("humanoid", ["--algo", "gmmil", "--num-trajs", "240"], 25.0,
+                      TARGETS["humanoid"]),  # fmt: skip
+        )
+    if name == "toy":  # classic control, a few iterations: every path, in minutes on a CPU
+        small = ["--config", "num_envs=4", "rollout_length=20", "eval_episodes=2"]
+        bench_steps = os.environ.get("QUEUE_TOY_BENCH", "witness throughput profile-gmmil")
+        algos = os.environ.get("QUEUE_TOY_ALGOS", "gmmil bc").split()
+        return dict(
+            expert_tasks=os.environ.get("QUEUE_EXPERTS", "cartpole").split(),
+            expert_args=["--num-seeds", "1", "--iterations", "2", "--num-envs", "4",
+                         "--rollout-length", "20", "--eval-episodes", "2",
+                         "--random-episodes", "2"],  # fmt: skip
+            expert_minutes=5.0,
+            demos=lambda task: 3,
+            mem=lambda task: "0.1",
+            targets=dict(cartpole=1e9),  # never reached: every hold continues it
+            bench=[
+                ("env-throughput", 300, ["benchmarks/env_throughput.py", "--env", "reacher",
+                 "--num-envs", "2", "--length", "2", "--repeats", "1", "--out", str(bench)]),
+                ("witness", 120, ["benchmarks/witness.py", "--n", "256", "--m", "64", "--d", "8",
+                 "--block", "64", "--ceiling-size", "256", "--rff-features", "16",
+                 "--repeats", "1", "--out", str(bench)]),
+                ("throughput", 120, ["benchmarks/throughput.py", "--env", "cartpole",
+                 "--num-envs", "4", "--rollout-length", "10", "--chunk", "1", "--repeats", "1",
+                 "--out", str(bench)]),
+                ("profile-gmmil", 120, ["benchmarks/profile_iteration.py", "--env", "cartpole",
+                 "--algo", "gmmil", "--num-envs", "4", "--rollout-length", "10",
+                 "--repeats", "1", "--out", str(bench)]),
+            ],  # fmt: skip
+            bench_steps=bench_steps.split(),
+            sweep_tasks=["cartpole"],
+            sweep_args=["--seeds", "1", "--sizes", "1", "--iterations", "2", "--chunk-size",
+                        "1", *small, "--algos", *algos],  # fmt: skip
+            classic=(["cartpole"], ["--seeds", "1", "--sizes", "1", "--iterations", "2",
+                                    "--chunk-size", "1", *small, "--algos", "fem"]),
+            fig2=None,
+            fig4=None,
+            peer=False,
+            headline=("cartpole", ["--algo", "gmmil", "--num-trajs", "4", "--iterations", "2",
+                                   "--chunk-size", "1", "--num-envs", "4", "--rollout-length",
+                                   "20", "--eval-episodes", "2"], 2.0, None),  # fmt: skip
+        )
+    raise SystemExit(f"unknown QUEUE_PROFILE {name!r} (gpu or toy)")
