@@ -150,6 +150,18 @@ def test_unstable_simulation_is_one_clear_error(stepper):
         jax.block_until_ready(step(bad, jnp.zeros(3, jnp.float32)))
 
 
+def _engine_and_python_loop(name):
+    """``(task, engine, python)``: two ``CEngine``s of ``name``'s task, the second forced
+    onto the Python loop over copies (its host functions step in Python)."""
+    task = MUJOCO_TASKS[name](backend="mujoco")
+    engine, python = (
+        CEngine(task.mj_model, name, task.frame_skip, task.host_fields, task.needs_cfrc_ext)
+        for _ in range(2)
+    )
+    python._native = None
+    return task, engine, python
+
+
 @pytest.mark.parametrize("name", ["hopper", "humanoid"])
 def test_c_loop_equals_the_python_loop_bit_for_bit(name):
     """The C loop over copies (cengine.c) makes the same MuJoCo calls as the Python loop."""
@@ -157,12 +169,7 @@ def test_c_loop_equals_the_python_loop_bit_for_bit(name):
 
     if engines.native_loop() is None:
         pytest.skip("no C compiler: the Python loop is the only one")
-    task = MUJOCO_TASKS[name](backend="mujoco")
-    native, python = (
-        CEngine(task.mj_model, name, task.frame_skip, task.host_fields, task.needs_cfrc_ext)
-        for _ in range(2)
-    )
-    python._native = None
+    task, native, python = _engine_and_python_loop(name)
     assert native._native is not None
     n = 37  # not a multiple of the thread count
     keys = jax.random.split(jax.random.key(1), n)
@@ -190,12 +197,7 @@ def test_ffi_targets_equal_the_python_loop_bit_for_bit(name):
 
     if engines.ffi_library() is None:
         pytest.skip("no C++ compiler: the C loop goes through jax.pure_callback")
-    task = MUJOCO_TASKS[name](backend="mujoco")
-    ffi, python = (
-        CEngine(task.mj_model, name, task.frame_skip, task.host_fields, task.needs_cfrc_ext)
-        for _ in range(2)
-    )
-    python._native = None  # its host functions step in Python (its _call is not used)
+    task, ffi, python = _engine_and_python_loop(name)
     assert ffi._slot is not None
     n = 37
     q, v = jax.vmap(task.sample_qpos_qvel)(jax.random.split(jax.random.key(1), n))
