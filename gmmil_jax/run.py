@@ -100,13 +100,18 @@ _RUN: list[Path | None] = []
 ``train`` made or resumes (None: one it does not name, behavioural cloning's)."""
 
 
+def _saved_step(path: Path | None) -> int | None:
+    """The iteration of ``path``'s last checkpoint; None without one (or a half-written first)."""
+    try:
+        return None if path is None else checkpoints.latest_step(path / "checkpoints")
+    except Exception:  # a half-written first checkpoint: not one to resume
+        return None
+
+
 def kept_checkpoint() -> str:
     """`` (<run> keeps its checkpoint at iteration N)`` for an error line, or ``""``."""
     path = _RUN[0] if _RUN else None
-    try:
-        step = None if path is None else checkpoints.latest_step(path / "checkpoints")
-    except Exception:  # a half-written first checkpoint
-        step = None
+    step = _saved_step(path)
     return "" if step is None else f" ({path} keeps its checkpoint at iteration {step})"
 
 
@@ -122,10 +127,7 @@ def interrupted_line() -> str:
     path = _RUN[0]
     if path is None:
         return INTERRUPTED
-    try:
-        step = checkpoints.latest_step(path / "checkpoints")
-    except Exception:  # a half-written first checkpoint: not one to resume
-        step = None
+    step = _saved_step(path)
     if step is not None:
         return (
             f"interrupted: {path} keeps its checkpoint at iteration {step}; continue with "
