@@ -30,7 +30,7 @@ if not (old / "expert.json").exists() or ret(new) >= ret(old):
 else:
     print(f"new {ret(new):.1f} < old {ret(old):.1f}: old kept"); shutil.rmtree(new)
 PY
-    python -m gmmil_jax.experts demos --env "$task" --num-trajs 25 --force || true
+    python -m gmmil_jax.experts demos --env "$task" --num-trajs 25 --root "$OUT_ROOT" --force || true
   fi
   echo "$(date +%T) == $task done"
 done
