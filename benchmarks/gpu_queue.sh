@@ -38,7 +38,9 @@ prepare)
       git check-ignore -q "$gpu/src.tar.gz" || { echo "$gpu is not ignored by git" >&2; exit 1; } ;;
   esac
   ref=${QUEUE_REF:-HEAD}  # e.g. the commit the dry run last passed on
-  git archive --format=tar -o "$gpu/src.tar" "$ref"
+  # results/ (the committed figures and JSON) stays here: the queue writes its own, and the
+  # device counts the tree and the carried snapshot together against 64 MiB
+  git archive --format=tar -o "$gpu/src.tar" "$ref" -- . ":(exclude)results"
   commit=$(git rev-parse "$ref") state=clean  # the snapshot is the commit (gmmil_jax.runs.commit_state)
   if [ "${2:-}" = --overlay ]; then  # the dry run: HEAD with these files as they are here
     shift 2
@@ -52,6 +54,15 @@ prepare)
   [ -d .peerwhl ] && [ "${PREPARE_PEER:-0}" = 1 ] && rm -rf "$gpu/peerwhl" && cp -r .peerwhl "$gpu/peerwhl"
   echo "snapshot of $(cat "$gpu/commit"); state: $(ls "$gpu/state" | tr '\n' ' ')"
   du -sh "$gpu" .whl 2>/dev/null || true  # .whl is absent on CI and before device_wheels.sh
+  # The device tool refuses a call whose tree (tracked + untracked-not-ignored files) and
+  # carried paths pass 64 MiB: say so here, before a start is spent on it.
+  tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- 2>/dev/null | tail -1 | cut -f1)
+  carried=$(du -sbc "$gpu" $( [ -d .whl ] && echo .whl ) | tail -1 | cut -f1)
+  if [ $(( tree + carried )) -gt $(( 64 * 1024 * 1024 )) ]; then
+    echo "tree ($((tree >> 20)) MiB) + carried $gpu and .whl ($((carried >> 20)) MiB) pass the device's 64 MiB:" \
+      "move wheels the queue does not import (e.g. pyopengl) out of .whl" >&2
+    exit 1
+  fi
   ;;
 start)
   if [ -f "$root/pid" ] && kill -0 "$(cat "$root/pid")" 2>/dev/null; then
