@@ -5,6 +5,7 @@
 #
 # Here, before a hold (commit first: the device runs HEAD, not the shared working tree):
 #   bash /work/shared/tools/device_wheels.sh     # .whl/ (once)
+#   rm .whl/{pyopengl,glfw,flask,flask_cors}-*.whl   # rendering and viewers only: keeps the call under 64 MiB
 #   bash benchmarks/gpu_queue.sh prepare         # .gpu/src.tar.gz = git archive HEAD, .gpu/commit
 # One hold, three device calls (carry [".whl", ".gpu"]), each made at once after the last:
 #   bash benchmarks/gpu_queue.sh start && bash benchmarks/gpu_queue.sh wait
