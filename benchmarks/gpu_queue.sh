@@ -54,11 +54,11 @@ prepare)
   echo "$state" > "$gpu/commit_state"
   [ -d .peerwhl ] && [ "${PREPARE_PEER:-0}" = 1 ] && rm -rf "$gpu/peerwhl" && cp -r .peerwhl "$gpu/peerwhl"
   echo "snapshot of $(cat "$gpu/commit"); state: $(ls "$gpu/state" | tr '\n' ' ')"
-  du -sh "$gpu" .whl 2>/dev/null || true  # .whl is absent on CI and before device_wheels.sh
   # The device tool refuses a call whose tree (tracked + untracked-not-ignored files) and
   # carried paths pass 64 MiB: say so here, before a start is spent on it.
   tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- 2>/dev/null | tail -1 | cut -f1)
   carried=$(du -sbc "$gpu" $( [ -d .whl ] && echo .whl ) | tail -1 | cut -f1)
+  echo "tree $((tree >> 20)) MiB, carried $gpu and .whl $((carried >> 20)) MiB"  # .whl: absent on CI
   if [ $(( tree + carried )) -gt $(( 64 * 1024 * 1024 )) ]; then
     echo "tree ($((tree >> 20)) MiB) + carried $gpu and .whl ($((carried >> 20)) MiB) pass the device's 64 MiB:" \
       "move wheels the queue does not import (e.g. pyopengl) out of .whl" >&2
