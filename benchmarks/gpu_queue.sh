@@ -6,7 +6,8 @@
 # Here, before a hold (commit first: the device runs HEAD, not the shared working tree):
 #   bash /work/shared/tools/device_wheels.sh     # .whl/ (once)
 #   rm .whl/{pyopengl,glfw,flask,flask_cors}-*.whl   # rendering and viewers only: keeps the call under 64 MiB
-#   bash benchmarks/gpu_queue.sh prepare         # .gpu/src.tar.gz = git archive HEAD, .gpu/commit
+#   bash benchmarks/gpu_queue.sh prepare         # .gpu/src.tar.gz = git archive HEAD (less results/ and
+#                                                # the experts, which come from the tree), .gpu/commit
 # One hold, three device calls (carry [".whl", ".gpu"]), each made at once after the last:
 #   bash benchmarks/gpu_queue.sh start && bash benchmarks/gpu_queue.sh wait
 #   bash benchmarks/gpu_queue.sh wait
@@ -41,7 +42,15 @@ prepare)
   ref=${QUEUE_REF:-HEAD}  # e.g. the commit the dry run last passed on
   # results/ (the committed figures and JSON) stays here: the queue writes its own, and the
   # device counts the tree and the carried snapshot together against 64 MiB
-  git archive --format=tar -o "$gpu/src.tar" "$ref" -- . ":(exclude)results"
+  # The shipped experts (gmmil_jax/experts/<task>/, 13 MiB) travel once, in the tree the device
+  # copies: the snapshot leaves them out and keeps their checksums at $ref, which `start`
+  # checks the tree's copy against
+  data=":(glob)gmmil_jax/experts/*/**"
+  git archive --format=tar -o "$gpu/src.tar" "$ref" -- . ":(exclude)results" ":(exclude,glob)gmmil_jax/experts/*/**"
+  tmp=$(mktemp -d)
+  git archive --format=tar "$ref" -- "$data" | tar xf - -C "$tmp"
+  (cd "$tmp" && find gmmil_jax/experts -type f -print0 | sort -z | xargs -0 sha1sum) > "$gpu/experts.sha1"
+  rm -rf "$tmp"
   commit=$(git rev-parse "$ref") state=clean  # the snapshot is the commit (gmmil_jax.runs.commit_state)
   if [ "${2:-}" = --overlay ]; then  # the dry run: HEAD with these files as they are here
     shift 2
@@ -83,6 +92,12 @@ start)
       export PYTHONPATH=$root/src
     fi
     tar xzf "$gpu/src.tar.gz" -C "$root/src" || exit 1
+    if [ -f "$gpu/experts.sha1" ]; then  # the experts come from the tree, as they are at the snapshot's commit
+      sha1sum --quiet --strict -c "$gpu/experts.sha1" || {
+        echo "this tree's gmmil_jax/experts is not the snapshot's ($(cat "$gpu/commit")):" \
+          "commit or restore them and run 'gpu_queue.sh prepare' again" >&2; exit 1; }
+      cut -c43- "$gpu/experts.sha1" | tar cf - -T - | tar xf - -C "$root/src" || exit 1
+    fi
     [ -d .whl ] && ln -sfn "$PWD/.whl" "$root/src/.whl"  # for gpu_peer.sh's device_env.sh
     [ -d "$gpu/peerwhl" ] && cp -r "$gpu/peerwhl" "$root/src/.peerwhl"
     for f in "$gpu"/state/*.tar.gz; do

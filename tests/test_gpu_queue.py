@@ -168,3 +168,29 @@ def test_queue_order_runs_the_named_steps_in_that_order(tmp_path):
     qlog = (tmp_path / "out2" / "queue.log").read_text()
     assert "QUEUE_ORDER: unknown step(s) ['bogus']" in qlog
     assert "classic:cartpole" not in qlog  # refused before any step ran
+
+
+@pytest.mark.skipif(not _git_ok(), reason="needs the repository's git history (git archive)")
+def test_snapshot_leaves_the_experts_to_the_tree_and_start_checks_them(tmp_path):
+    """The shipped experts travel once (in the tree), not twice (tree and snapshot): the
+    snapshot holds their checksums, and `start` refuses a tree whose experts differ."""
+    gpu = tmp_path / "gpu"
+    (gpu / "state").mkdir(parents=True)
+    env = dict(os.environ, QUEUE_GPU_DIR=str(gpu), QUEUE_SKIP_WHEELS="1")
+    _sh("prepare", env)
+    members = _members(gpu / "src.tar.gz")
+    assert "gmmil_jax/experts/__main__.py" in members  # the code stays in the snapshot
+    assert not [m for m in members if m.startswith("gmmil_jax/experts/cartpole")]
+    listed = (gpu / "experts.sha1").read_text().splitlines()
+    assert "gmmil_jax/experts/cartpole/expert.json" in [line[42:] for line in listed]
+    # one checksum off, as if the tree's cartpole expert were not the snapshot's
+    bad = [("0" * 40 + line[40:]) if line.endswith("cartpole/expert.json") else line for line in listed]
+    (gpu / "experts.sha1").write_text("\n".join(bad) + "\n")
+    root = tmp_path / "root"
+    out = subprocess.run(
+        ["bash", str(SCRIPT), "start"], cwd=REPO, capture_output=True, text=True, timeout=120,
+        env=dict(env, QUEUE_ROOT=str(root)),
+    )  # fmt: skip
+    assert out.returncode != 0
+    assert "gmmil_jax/experts is not the snapshot's" in out.stdout + out.stderr
+    assert not (root / "pid").exists()  # nothing started
