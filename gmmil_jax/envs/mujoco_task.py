@@ -58,6 +58,7 @@ from mujoco import mjx
 
 from gmmil_jax.envs.base import State, TaskEnv, TaskSpec, check_action, check_physics_profile
 from gmmil_jax.envs.engines import CEngine, HostData, resolve_backend
+from gmmil_jax.envs.mjx_cpu import use_hlo_cholesky_on_cpu
 
 __all__ = ["FastPhysics", "MujocoTask", "body_id", "cfrc_ext", "cinert", "gymnasium_asset_path"]
 
@@ -171,6 +172,8 @@ class MujocoTask(TaskEnv):
         self.mj_model = model
         self.mjx_model = mjx.put_model(model, impl="jax")
         self.backend_name = backend
+        if backend == "mjx":  # jaxlib < 0.11 on a CPU: a batched LAPACK Cholesky can hang
+            use_hlo_cholesky_on_cpu()
         self.engine = (
             CEngine(model, self.spec.name, self.frame_skip, self.host_fields, self.needs_cfrc_ext)
             if backend == "mujoco"
