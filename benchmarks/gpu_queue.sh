@@ -45,10 +45,10 @@ prepare)
   # The shipped experts (gmmil_jax/experts/<task>/, 13 MiB) travel once, in the tree the device
   # copies: the snapshot leaves them out and keeps their checksums at $ref, which `start`
   # checks the tree's copy against
-  data=":(glob)gmmil_jax/experts/*/**"
-  git archive --format=tar -o "$gpu/src.tar" "$ref" -- . ":(exclude)results" ":(exclude,glob)gmmil_jax/experts/*/**"
+  experts="gmmil_jax/experts/*/**"
+  git archive --format=tar -o "$gpu/src.tar" "$ref" -- . ":(exclude)results" ":(exclude,glob)$experts"
   tmp=$(mktemp -d)
-  git archive --format=tar "$ref" -- "$data" | tar xf - -C "$tmp"
+  git archive --format=tar "$ref" -- ":(glob)$experts" | tar xf - -C "$tmp"
   (cd "$tmp" && find gmmil_jax/experts -type f -print0 | sort -z | xargs -0 sha1sum) > "$gpu/experts.sha1"
   rm -rf "$tmp"
   commit=$(git rev-parse "$ref") state=clean  # the snapshot is the commit (gmmil_jax.runs.commit_state)
