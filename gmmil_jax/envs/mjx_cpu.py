@@ -38,20 +38,14 @@ def needs_hlo_cholesky() -> bool:
     return _jaxlib_version() < (0, 11) and jax.default_backend() == "cpu"
 
 
-def _hlo_cholesky_lowering(ctx, x):
-    """``L`` with ``L Lᴴ = x`` (lower triangle; batched over leading dims) as one HLO op."""
-    from jax._src.lib.mlir import ir
-    from jax._src.lib.mlir.dialects import hlo
-
-    del ctx
-    return [hlo.cholesky(x, lower=ir.BoolAttr.get(True))]
-
-
 def use_hlo_cholesky_on_cpu() -> bool:
     """Lower ``cholesky`` on the CPU to XLA's HLO op where ``needs_hlo_cholesky()`` (once per
     process; programs compiled earlier keep theirs). Returns whether the lowering is ours."""
     global _applied
     if not _applied and needs_hlo_cholesky():
-        mlir.register_lowering(jax.lax.linalg.cholesky_p, _hlo_cholesky_lowering, platform="cpu")
+        # jax's own lowering for platforms without LAPACK: the ``cholesky`` HLO op
+        from jax._src.lax.linalg import _cholesky_lowering
+
+        mlir.register_lowering(jax.lax.linalg.cholesky_p, _cholesky_lowering, platform="cpu")
         _applied = True
     return _applied
