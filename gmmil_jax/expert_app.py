@@ -71,9 +71,12 @@ def cmd_train(args: argparse.Namespace) -> None:
     previous_s = 0.0
     if args.resume:
         run = Path(args.resume)
+        previous = _continued_record(run)
         summary = run / "summary.json"
         if summary.is_file():  # training time of the earlier sessions of this run
             previous_s = float(json.loads(summary.read_text()).get("train_wall_s", 0.0))
+        elif previous:  # killed before its first summary: at least the expert it continued
+            previous_s = float(previous.get("wall_time_s", 0.0))
         t0 = time.perf_counter()
         result = train(None, resume=run, max_minutes=args.max_minutes, stop_by=_stop_by(args))
         config = load_run_config(run)
@@ -104,7 +107,9 @@ def cmd_train(args: argparse.Namespace) -> None:
             **overrides,
         )
         t0 = time.perf_counter()
-        warm = _warm_start(Path(args.continue_from)) if previous else None
+        warm = None
+        if previous:
+            warm = _warm_start(Path(args.continue_from), Path(config.run_dir) / config.name, previous)
         result = train(config, warm_start=warm, stop_by=_stop_by(args))
     if config.env != args.env:
         raise ExpertError(f"run {args.resume} trains '{config.env}', not '{args.env}'")
@@ -137,7 +142,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         compile_s=result.summary["compile_s"],
         environment=environment_info(),
     )
-    if not args.resume and previous:
+    if previous:
         info = _accumulated(previous, info)
     save_expert(out, args.env, config.policy_hidden, params, stats, info)
     # Every seed's networks and moments, so that a later session can continue training
@@ -173,8 +178,14 @@ def _previous_expert(args: argparse.Namespace) -> dict | None:
     return record
 
 
-def _warm_start(folder: Path):
-    """``state -> state`` taking the networks and moments saved in ``folder/train_state``."""
+CONTINUED_FILE = "continued_from.json"
+"""In the run folder of a ``--continue-from`` run: the record of the expert it continued,
+so that ``--resume`` of that run still adds the earlier sessions (``_accumulated``)."""
+
+
+def _warm_start(folder: Path, run: Path, previous: dict):
+    """``state -> state`` taking the networks and moments saved in ``folder/train_state``;
+    it also writes ``previous`` into the new run's folder ``run`` (created by then)."""
 
     def warm(state):
         target = {k: getattr(state, k) for k in WARM_START_FIELDS}
@@ -182,9 +193,16 @@ def _warm_start(folder: Path):
             _, saved = checkpoints.restore(folder / "train_state", target)
         except checkpoints.CheckpointError as err:
             raise ExpertError(f"--continue-from {folder}: {err}") from None
+        (run / CONTINUED_FILE).write_text(json.dumps(previous, indent=1))
         return state.replace(**saved)
 
     return warm
+
+
+def _continued_record(run: Path) -> dict | None:
+    """The expert record a ``--continue-from`` run started from (None for a fresh run)."""
+    path = run / CONTINUED_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _accumulated(previous: dict, info: dict) -> dict:

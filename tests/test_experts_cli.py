@@ -46,6 +46,24 @@ def test_an_expert_run_continues_from_its_saved_networks(tmp_path):
     )
 
 
+def test_resuming_a_continued_run_keeps_the_earlier_sessions(tmp_path):
+    first, second, third = tmp_path / "first", tmp_path / "second", tmp_path / "third"
+    runs = str(tmp_path / "runs")
+    main(["train", *SMALL, "--out", str(first), "--run-dir", runs])
+    main(["train", *SMALL, "--out", str(second), "--run-dir", runs, "--continue-from", str(first)])
+    run2 = sorted((tmp_path / "runs").iterdir())[-1]
+    # the continued run's own folder, resumed (as after a kill): the same record as --out gave
+    main(["train", "--env", "cartpole", "--random-episodes", "10", "--resume", str(run2),
+          "--out", str(third)])  # fmt: skip
+    rec2 = json.loads((second / "expert.json").read_text())
+    rec3 = json.loads((third / "expert.json").read_text())
+    assert rec3["iterations"] == rec2["iterations"] == 8
+    assert rec3["env_steps_per_seed"] == rec2["env_steps_per_seed"]
+    assert [s["iterations"] for s in rec3["sessions"]] == [4, 4]
+    assert rec3["curve"]["iteration"] == rec2["curve"]["iteration"]
+    assert rec3["wall_time_s"] >= rec2["wall_time_s"]
+
+
 def _like(folder):
     """A target of the saved train_state's own structure (read back from itself)."""
     import orbax.checkpoint as ocp
