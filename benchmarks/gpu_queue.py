@@ -156,8 +156,8 @@ class Queue:
                 default=(None, None), key=lambda x: x[0],
             )  # fmt: skip
             minutes = min(self.p["expert_minutes"], (self.left() - 150) / 60)
-            if minutes < 1:
-                self.log(f"expert {task}: no time left")
+            if minutes < self.p["expert_min_minutes"]:
+                self.log(f"expert {task}: no time left ({minutes:.1f} min)")
                 continue
             new = root / f"{task}.new"
             shutil.rmtree(new, ignore_errors=True)

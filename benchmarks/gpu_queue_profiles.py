@@ -26,8 +26,11 @@ def profile(name: str, work: Path) -> dict:
     if name == "gpu":
         return dict(
             expert_tasks=os.environ.get("QUEUE_EXPERTS", " ".join(MUJOCO)).split(),
-            expert_args=["--num-seeds", os.environ.get("EXPERT_SEEDS", "3")],
+            # 5-iteration chunks: humanoid's first 25-iteration chunk (compile included) did not
+            # end inside 7 minutes (15 Dec, five experts sharing an H200) nor 1.3 (17 Dec, alone)
+            expert_args=["--num-seeds", os.environ.get("EXPERT_SEEDS", "3"), "--chunk-size", "5"],
             expert_minutes=float(os.environ.get("EXPERT_MINUTES", "9")),
+            expert_min_minutes=3.0,  # less cannot compile, train a chunk, evaluate and save
             demos=lambda task: 240 if task == "humanoid" else 25,
             mem=lambda task: "0.3" if task == "humanoid" else "0.12",
             targets=TARGETS,
@@ -76,6 +79,7 @@ def profile(name: str, work: Path) -> dict:
                          "--rollout-length", "20", "--eval-episodes", "2",
                          "--random-episodes", "2"],  # fmt: skip
             expert_minutes=5.0,
+            expert_min_minutes=1.0,
             demos=lambda task: 3,
             mem=lambda task: "0.1",
             targets=dict(cartpole=1e9),  # never reached: every hold continues it

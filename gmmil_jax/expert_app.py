@@ -94,7 +94,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             overrides["iterations"] = args.iterations
         if args.max_minutes:
             overrides["max_minutes"] = args.max_minutes
-        for name in ("num_envs", "rollout_length", "eval_episodes"):
+        for name in ("num_envs", "rollout_length", "eval_episodes", "chunk_size"):
             if getattr(args, name):
                 overrides[name] = getattr(args, name)
         config = preset(
@@ -336,6 +336,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=None, help="override environments per seed")
     p.add_argument("--rollout-length", type=int, default=None, help="override steps per iteration")
     p.add_argument("--eval-episodes", type=int, default=None, help="override evaluation episodes")
+    p.add_argument(
+        "--chunk-size",
+        type=int,
+        default=None,
+        help="iterations per compiled chunk (default 25): the deadline is checked between chunks",
+    )
     p.add_argument(
         "--random-episodes", type=int, default=1000, help="episodes of the random policy measured"
     )

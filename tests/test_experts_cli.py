@@ -74,6 +74,14 @@ def _like(folder):
     return jax.tree.map(lambda m: np.zeros(m.shape, m.dtype), dict(tree))
 
 
+def test_the_chunk_size_is_an_option(tmp_path):
+    # the deadline is checked between chunks: the GPU queue trains humanoid in short ones
+    out = tmp_path / "x"
+    main(["train", *SMALL, "--chunk-size", "2", "--out", str(out), "--run-dir", str(tmp_path)])
+    rec = json.loads((out / "expert.json").read_text())
+    assert rec["train_config"]["chunk_size"] == 2 and rec["iterations"] == 4
+
+
 def test_continue_from_a_folder_without_train_state_is_a_clear_error(tmp_path, capsys):
     code = main(["train", *SMALL, "--out", str(tmp_path / "x"), "--continue-from", str(tmp_path)])
     assert code != 0
