@@ -90,12 +90,9 @@ def cmd_train(args: argparse.Namespace) -> None:
             args.num_seeds = overrides.pop("num_seeds")
             overrides["policy_hidden"] = tuple(overrides["policy_hidden"])
             previous_s = float(previous.get("wall_time_s", 0.0))
-        if args.iterations:
-            overrides["iterations"] = args.iterations
-        if args.max_minutes:
-            overrides["max_minutes"] = args.max_minutes
-        for name in ("num_envs", "rollout_length", "eval_episodes", "chunk_size"):
-            if getattr(args, name):
+        for name in ("iterations", "max_minutes", "num_envs", "rollout_length", "eval_episodes",
+                     "chunk_size"):  # fmt: skip
+            if getattr(args, name) is not None:  # 0 too: validate() says what is wrong
                 overrides[name] = getattr(args, name)
         config = preset(
             args.env,

@@ -89,6 +89,15 @@ def test_continue_from_a_folder_without_train_state_is_a_clear_error(tmp_path, c
     assert "no expert.json and train_state" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("flag", ["--chunk-size", "--num-envs", "--iterations", "--max-minutes"])
+def test_a_zero_size_is_a_clear_error_not_the_default(tmp_path, capsys, flag):
+    argv = ["train", "--env", "cartpole", flag, "0", "--out", str(tmp_path / "x")]
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert f"{flag} must be positive" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
+
+
 def test_a_nonpositive_deadline_is_a_clear_error(tmp_path, capsys):
     code = main(["train", *SMALL, "--out", str(tmp_path / "x"), "--deadline-minutes", "0"])
     assert code != 0
