@@ -6,7 +6,8 @@
 # gmmil_jax/experts/<task>/. Resumable: a task whose expert is already there (with its
 # train_state/) continues from it (--continue-from); the earlier wall time is added.
 # Usage: bash benchmarks/cpu_experts.sh "hopper:28 halfcheetah:22 reacher:6"   (task:minutes)
-# Env: EXPERT_SEEDS (default 1), RUN_DIR (default runs), OUT_ROOT (default gmmil_jax/experts)
+# Env: EXPERT_SEEDS (default 1), RUN_DIR (default runs), OUT_ROOT (default gmmil_jax/experts),
+#      EXPERT_ARGS (more `experts train` options, e.g. "--rollout-length 100")
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export JAX_PLATFORMS=cpu
@@ -18,7 +19,7 @@ for item in $1; do
   if [ -d "$OUT_ROOT/$task/train_state" ]; then more+=(--continue-from "$OUT_ROOT/$task"); fi
   rm -rf "$OUT_ROOT/$task.new"
   if python -m gmmil_jax.experts train --env "$task" --num-seeds "${EXPERT_SEEDS:-1}" \
-      --deadline-minutes "$minutes" --run-dir "${RUN_DIR:-runs}" "${more[@]}"; then
+      --deadline-minutes "$minutes" --run-dir "${RUN_DIR:-runs}" "${more[@]}" ${EXPERT_ARGS:-}; then
     # keep the continued expert only if it is at least as good as the one it continued
     python - "$OUT_ROOT/$task" "$OUT_ROOT/$task.new" <<'PY'
 import json, shutil, sys
