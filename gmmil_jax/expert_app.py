@@ -28,6 +28,7 @@ from gmmil_jax.experts import (
     demos_record,
     evaluate_act,
     expert_dir,
+    expert_target,
     generate_demos,
     load_expert,
     random_policy_return,
@@ -259,7 +260,9 @@ def cmd_demos(args: argparse.Namespace) -> None:
 def cmd_show(args: argparse.Namespace) -> None:
     if args.json:
         write_summary(Path(args.json))
-    print(f"{'task':<12} {'expert return':>18} {'random return':>16} {'demos':>6}  folder")
+    print(
+        f"{'task':<12} {'expert return':>18} {'random return':>16} {'target':>8} {'demos':>6}  folder"
+    )
     for task in shipped():
         e = load_expert(task)
         r, z = e.info["eval_return"], e.info["random_return"]
@@ -267,8 +270,12 @@ def cmd_show(args: argparse.Namespace) -> None:
         n = data.load(demos).num_trajectories if demos.is_file() else 0
         if not n and "demos" in e.info:  # regenerated on first use
             n = f"{e.info['demos']['num_trajectories']}*"
+        target = expert_target(task)
+        mark = "" if target is None or r["mean"] >= target else " (short)"
+        target = "–" if target is None else f"{target:.1f}"
         print(
-            f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} {n:>6}  {expert_dir(task)}"
+            f"{task:<12} {r['mean']:>9.1f} ± {r['std']:<6.1f} {z['mean']:>8.1f} ± {z['std']:<5.1f} "
+            f"{target:>8} {n:>6}  {expert_dir(task)}{mark}"
         )
 
 

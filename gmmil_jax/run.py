@@ -41,7 +41,7 @@ from gmmil_jax.config import (
     preset,
     validate,
 )
-from gmmil_jax.experts import ExpertError, expert_data_for, physics_warning
+from gmmil_jax.experts import ExpertError, expert_data_for, expert_warning, physics_warning
 from gmmil_jax.loop import TrainingDivergedError, train
 from gmmil_jax.runs import (
     CLAIM_FILE,
@@ -307,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
                     config, eval_episodes=min(config.eval_episodes, config.num_envs)
                 )
             validate(config)  # bad values fail before any warning about them
-        for warning in (cpu_warning(config), physics_warning(config)):
+        for warning in (cpu_warning(config), physics_warning(config), expert_warning(config)):
             if warning:
                 print(f"warning: {warning}", file=sys.stderr)
         if config.algo == "bc" and resume is None:

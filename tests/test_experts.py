@@ -145,3 +145,59 @@ def test_mujoco_expert_record_and_demos(task):
         assert demos.num_trajectories == rec["num_trajectories"]
         assert demos.returns.mean() == pytest.approx(rec["return_mean"], rel=1e-5)
         assert demos.obs.shape[1:] == (spec.max_episode_steps, spec.obs_dim)
+
+
+def _load_script(name: str, path: str):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(name, root / path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(name, module)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_expert_targets_agree_with_the_published_experts_and_the_queue():
+    """0.9 × GAIL's released expert return (figure_data's transcription of
+    published_results.md), reacher -4.5; the accelerator queue trains to the same ones."""
+    from gmmil_jax.experts import expert_target
+
+    published = _load_script("figure_data", "experiments/figure_data.py").PUBLISHED
+    queue = _load_script("gpu_queue_profiles", "benchmarks/gpu_queue_profiles.py").TARGETS
+    for task in ("hopper", "walker2d", "halfcheetah", "ant", "humanoid"):
+        assert expert_target(task) == pytest.approx(0.9 * published[task]["expert"], rel=1e-6)
+        assert queue[task] == pytest.approx(expert_target(task), rel=1e-3)
+    assert expert_target("reacher") == queue["reacher"] == -4.5
+    assert expert_target("cartpole") is None
+
+
+def test_an_expert_short_of_its_target_warns_in_one_line(tmp_path):
+    import dataclasses
+    import json
+
+    from gmmil_jax.config import preset
+    from gmmil_jax.experts import expert_warning
+
+    folder = tmp_path / "humanoid"
+    folder.mkdir()
+    record = dict(eval_return=dict(mean=229.6, std=64.7), random_return=dict(mean=120.4, std=34.3))
+    (folder / "expert.json").write_text(json.dumps(record))
+    base = preset("humanoid", algo="gmmil")
+    warning = expert_warning(base, tmp_path)
+    assert warning and "\n" not in warning
+    assert "229.6" in warning and "8,617.9" in warning and "9,575" in warning
+    assert "0.01 of the way" in warning  # (229.6 − 120.4) / (8,617.9 − 120.4)
+    # an imitation of one's own dataset, or training on the true reward: no warning
+    assert expert_warning(dataclasses.replace(base, demos="mine.npz"), tmp_path) is None
+    assert expert_warning(preset("humanoid", algo="true-reward"), tmp_path) is None
+    # at the target, a classic task (no target), no record, an unreadable record: none
+    record["eval_return"]["mean"] = 8700.0
+    (folder / "expert.json").write_text(json.dumps(record))
+    assert expert_warning(base, tmp_path) is None
+    assert expert_warning(preset("cartpole", algo="gmmil"), tmp_path) is None
+    assert expert_warning(preset("hopper", algo="gmmil"), tmp_path) is None
+    (folder / "expert.json").write_text("{")
+    assert expert_warning(base, tmp_path) is None

@@ -51,6 +51,59 @@ class Expert:
         return policy_act_fn(self.policy, self.params, self.obs_stats, deterministic)
 
 
+# GAIL's released MuJoCo experts (the return of the policy its demonstrations were sampled
+# from; ../shared/reference/published_results.md). A shipped expert's target is 0.9 of it
+# (issue 16); reacher's is the absolute -4.5.
+GAIL_EXPERT_RETURN = dict(
+    hopper=3571.38, walker2d=6717.08, halfcheetah=4463.46, ant=4228.37, humanoid=9575.40
+)
+TARGET_FRACTION = 0.9
+TARGET_RETURN = dict(reacher=-4.5)
+
+
+def expert_target(task: str) -> float | None:
+    """The return a shipped expert of ``task`` should reach, or None where none is set
+    (the classic tasks): 0.9 × GAIL's released expert, reacher -4.5."""
+    if task in TARGET_RETURN:
+        return TARGET_RETURN[task]
+    if task in GAIL_EXPERT_RETURN:
+        return TARGET_FRACTION * GAIL_EXPERT_RETURN[task]
+    return None
+
+
+def expert_warning(config: Any, root: Path | None = None) -> str | None:
+    """One line when an imitation run learns from a shipped expert short of its target.
+
+    Such an expert still gives a valid run, but its demonstrations show a weaker behaviour
+    than the paper's, and the normalised score divides by this expert's return, so the
+    figure is not comparable to GAIL's published rows. None for ``--demos``, for true-reward
+    training, for tasks without a target and for experts at it.
+    """
+    if config.algo == "true-reward" or config.demos:
+        return None
+    target = expert_target(config.env)
+    record = expert_dir(config.env, root) / "expert.json"
+    if target is None or not record.is_file():
+        return None
+    try:
+        info = json.loads(record.read_text())
+        got, random = info["eval_return"]["mean"], info["random_return"]["mean"]
+    except (ValueError, KeyError, TypeError):  # unreadable: load_expert says so itself
+        return None
+    if got >= target:
+        return None
+    gail = GAIL_EXPERT_RETURN.get(config.env)
+    source = f"{TARGET_FRACTION} × GAIL's expert {gail:,.0f}" if gail else "GAIL's protocol"
+    reached = (got - random) / (target - random) if target != random else float("nan")
+    return (
+        f"{config.env}: the shipped expert returns {got:,.1f} (random policy {random:,.1f}), "
+        f"short of its target {target:,.1f} ({source}; {reached:.2f} of the way from random); "
+        "the run imitates that weaker expert and its normalised score divides by its return, "
+        "so it is not comparable to the published rows. The expert's training continues "
+        "(README, 'Shipped experts'); --demos imitates a dataset of your own"
+    )
+
+
 def expert_dir(task: str, root: Path | None = None) -> Path:
     return (root or EXPERTS_DIR) / task
 
