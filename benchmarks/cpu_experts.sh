@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train the MuJoCo experts on this CPU with MuJoCo's C engine (backend auto -> mujoco),
 # one task after another, each until its deadline; then evaluate, record 25 stochastic
-# demonstrations (GAIL's pipeline sampled its demonstrations stochastically:
+# demonstrations (240 for humanoid; GAIL's pipeline sampled its demonstrations stochastically:
 # deterministic_expert: false in its im_pipeline.yaml) and write the expert into
 # gmmil_jax/experts/<task>/. Resumable: a task whose expert is already there (with its
 # train_state/) continues from it (--continue-from); the earlier wall time is added.
@@ -31,7 +31,11 @@ if not (old / "expert.json").exists() or ret(new) >= ret(old):
 else:
     print(f"new {ret(new):.1f} < old {ret(old):.1f}: old kept"); shutil.rmtree(new)
 PY
-    python -m gmmil_jax.experts demos --env "$task" --num-trajs 25 --root "$OUT_ROOT" --force || true
+    # humanoid's protocol sizes reach 240 trajectories (~0.4 GB): the record stays in
+    # expert.json and load_demos regenerates the set on first use, so the file is not kept
+    n=25; [ "$task" = humanoid ] && n=240
+    python -m gmmil_jax.experts demos --env "$task" --num-trajs $n --root "$OUT_ROOT" --force || true
+    [ "$task" = humanoid ] && rm -f "$OUT_ROOT/$task/demos.npz"
   fi
   echo "$(date +%T) == $task done"
 done
