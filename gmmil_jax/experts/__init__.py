@@ -17,6 +17,7 @@ demonstrations; ``python -m gmmil_jax.experts show`` lists what is shipped.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -184,7 +185,10 @@ def _generated_demos(task: str, root: Path | None, shipped_path: Path) -> Path:
             f"no demonstrations for '{task}' at {shipped_path}; write them with "
             f"`python -m gmmil_jax.experts demos --env {task}`"
         )
-    cached = cache_dir() / "demos" / f"{task}-n{rec['num_trajectories']}-seed{rec['seed']}.npz"
+    # The record names the expert's set (returns, pairs): a retrained expert gets a new file.
+    digest = hashlib.sha1(json.dumps(rec, sort_keys=True).encode()).hexdigest()[:10]
+    name = f"{task}-n{rec['num_trajectories']}-seed{rec['seed']}-{digest}.npz"
+    cached = cache_dir() / "demos" / name
     if cached.is_file():
         return cached
     print(
