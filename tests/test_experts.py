@@ -99,7 +99,6 @@ def test_unshipped_demos_are_regenerated_from_the_record_and_cached(tmp_path, mo
     np.testing.assert_array_equal(again.obs, regenerated.obs[:3])
 
 
-
 def test_a_retrained_expert_does_not_read_the_old_experts_cached_demos(tmp_path, monkeypatch):
     """The cache is keyed by the record: a new expert.json (another expert's returns) rolls
     out again instead of handing back the previous expert's set."""
@@ -119,6 +118,7 @@ def test_a_retrained_expert_does_not_read_the_old_experts_cached_demos(tmp_path,
     load_demos("acrobot", root=root)
     assert len(calls) == 1
     assert len(list((tmp_path / "cache" / "demos").glob("acrobot-*.npz"))) == 2
+
 
 def test_regenerated_demos_that_disagree_with_the_record_are_refused(tmp_path, monkeypatch):
     import json

@@ -83,13 +83,12 @@ def expert_warning(config: Any, root: Path | None = None) -> str | None:
     if config.algo == "true-reward" or config.demos:
         return None
     target = expert_target(config.env)
-    record = expert_dir(config.env, root) / "expert.json"
-    if target is None or not record.is_file():
+    info = _record(config.env, root) if target is not None else None
+    if info is None:
         return None
     try:
-        info = json.loads(record.read_text())
         got, random = info["eval_return"]["mean"], info["random_return"]["mean"]
-    except (ValueError, KeyError, TypeError):  # unreadable: load_expert says so itself
+    except (KeyError, TypeError):  # malformed: load_expert says so itself
         return None
     if got >= target:
         return None
@@ -107,6 +106,16 @@ def expert_warning(config: Any, root: Path | None = None) -> str | None:
 
 def expert_dir(task: str, root: Path | None = None) -> Path:
     return (root or EXPERTS_DIR) / task
+
+
+def _record(task: str, root: Path | None = None) -> dict[str, Any] | None:
+    """``task``'s ``expert.json``, or None when there is none or it does not parse (the
+    loaders that need it report that in their own words)."""
+    path = expert_dir(task, root) / "expert.json"
+    try:
+        return json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError):
+        return None
 
 
 def save_expert(
@@ -271,10 +280,9 @@ def demos_physics(config: Any) -> str | None:
             with np.load(config.demos, allow_pickle=False) as f:
                 meta = json.loads(str(f["metadata"]))
         else:
-            record = expert_dir(config.env) / "expert.json"
-            if not record.is_file():
+            meta = _record(config.env)
+            if meta is None:
                 return None
-            meta = json.loads(record.read_text())
     except Exception:  # unreadable: data.load / load_demos say so in their own words
         return None
     return str(meta.get("physics_profile", "faithful"))
