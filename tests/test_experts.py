@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from _scripts import load_script
 
 from gmmil_jax import data, envs
 from gmmil_jax.experts import (
@@ -168,26 +169,13 @@ def test_mujoco_expert_record_and_demos(task):
         assert demos.obs.shape[1:] == (spec.max_episode_steps, spec.obs_dim)
 
 
-def _load_script(name: str, path: str):
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location(name, root / path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault(name, module)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_expert_targets_agree_with_the_published_experts_and_the_queue():
     """0.9 × GAIL's released expert return (figure_data's transcription of
     published_results.md), reacher -4.5; the accelerator queue trains to the same ones."""
     from gmmil_jax.experts import expert_target
 
-    published = _load_script("figure_data", "experiments/figure_data.py").PUBLISHED
-    queue = _load_script("gpu_queue_profiles", "benchmarks/gpu_queue_profiles.py").TARGETS
+    published = load_script("experiments/figure_data.py").PUBLISHED
+    queue = load_script("benchmarks/gpu_queue_profiles.py").TARGETS
     for task in ("hopper", "walker2d", "halfcheetah", "ant", "humanoid"):
         assert expert_target(task) == pytest.approx(0.9 * published[task]["expert"], rel=1e-6)
         assert queue[task] == pytest.approx(expert_target(task), rel=1e-3)

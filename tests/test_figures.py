@@ -4,7 +4,6 @@ The inputs are synthetic sweep results in the layout experiments/sweep.py writes
 here the way its ``main`` builds them), plus one real, tiny sweep (slow).
 """
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -13,12 +12,9 @@ from pathlib import Path
 import matplotlib.image
 import numpy as np
 import pytest
+from _scripts import ROOT, load_script
 
-ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("figures", ROOT / "experiments" / "figures.py")
-figures = importlib.util.module_from_spec(_spec)
-sys.modules["figures"] = figures
-_spec.loader.exec_module(figures)
+figures = load_script("experiments/figures.py")
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -1,22 +1,17 @@
 """experiments/sweep.py: algorithm variants, plateau stopping, and resuming a cut sweep."""
 
-import importlib.util
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _scripts import load_script
 
 from gmmil_jax import runs
 from gmmil_jax.config import preset
 
-_SPEC = importlib.util.spec_from_file_location(
-    "sweep", Path(__file__).resolve().parents[1] / "experiments" / "sweep.py"
-)
-sweep = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(sweep)
+sweep = load_script("experiments/sweep.py")
 
 
 def test_variants_map_to_the_papers_settings():
