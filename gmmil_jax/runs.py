@@ -13,6 +13,7 @@ here knows about the compiled trainer.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -83,9 +84,21 @@ def commit_state(repo: str | Path | None = None) -> str:
     return "dirty" if out.stdout.strip() else "clean"
 
 
+@functools.cache
+def code_version() -> tuple[str | None, str]:
+    """(commit, commit_state) of the code this process runs, read once, at the first call.
+
+    Python reads its modules when it starts, so what a run executes is the tree as it was
+    then: a later change under the checkout (another job writing an expert into
+    ``gmmil_jax/experts``, an edit, a commit) must not turn the record written at the end of
+    a long run (``summary.json``, ``expert.json``) into something its start did not run."""
+    return _git_commit(), commit_state()
+
+
 def environment_info() -> dict[str, Any]:
-    """Device, versions, commit and whether the code was that commit's (``commit_state``),
-    recorded beside every result."""
+    """Device, versions, commit and whether the code was that commit's (``commit_state``,
+    as at the process's first record: ``code_version``), recorded beside every result."""
+    commit, state = code_version()
     dev = jax.devices()[0]
     return dict(
         device=f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
@@ -93,8 +106,8 @@ def environment_info() -> dict[str, Any]:
         num_processes=jax.process_count(),
         jax_version=jax.__version__,
         python=sys.version.split()[0],
-        commit=_git_commit(),
-        commit_state=commit_state(),
+        commit=commit,
+        commit_state=state,
     )
 
 

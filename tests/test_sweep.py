@@ -95,6 +95,21 @@ def test_a_dirty_tree_is_refused_without_allow_dirty(tmp_path, monkeypatch):
     assert entry["environment"]["commit_state"] == "dirty"
 
 
+def test_a_runs_last_record_keeps_the_code_state_of_its_start(monkeypatch):
+    """A long run's summary.json is written hours after its config.json; another job
+    writing into the checkout meanwhile (an expert's ``.new`` folder) made the end record
+    say 'dirty' of code that ran clean (walker2d's expert, session 12)."""
+    states = iter(["clean", "dirty"])
+    monkeypatch.setattr(runs, "commit_state", lambda repo=None: next(states))
+    runs.code_version.cache_clear()
+    try:
+        start, end = runs.environment_info(), runs.environment_info()
+    finally:
+        runs.code_version.cache_clear()
+    assert start["commit_state"] == end["commit_state"] == "clean"
+    assert start["commit"] == end["commit"]
+
+
 def test_commit_state_follows_changes_to_code_paths(tmp_path):
     def git(*args):
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
