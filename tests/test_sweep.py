@@ -97,8 +97,9 @@ def test_a_dirty_tree_is_refused_without_allow_dirty(tmp_path, monkeypatch):
 
 def test_a_runs_last_record_keeps_the_code_state_of_its_start(monkeypatch):
     """A long run's summary.json is written hours after its config.json; another job
-    writing into the checkout meanwhile (an expert's ``.new`` folder) made the end record
-    say 'dirty' of code that ran clean (walker2d's expert, session 12)."""
+    writing into the checkout meanwhile (humanoid's stretch replacing its expert files under
+    ``gmmil_jax/``) made the end record say 'dirty' of code that ran clean (walker2d's
+    expert, session 12)."""
     states = iter(["clean", "dirty"])
     monkeypatch.setattr(runs, "commit_state", lambda repo=None: next(states))
     runs.code_version.cache_clear()
