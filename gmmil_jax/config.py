@@ -197,6 +197,10 @@ class TrainConfig:
     """Run name (default: <env>-<algo>-<timestamp>)."""
     keep_checkpoints: int = 2
     """Checkpoints kept per run (one is written after every chunk)."""
+    keep_best: bool = False
+    """Also keep the networks of the best evaluation so far (sampled actions, best seed)
+    in ``best/`` of the run folder, with ``best.json`` (iteration, seed, return); the
+    expert trainer ships them where they beat the last state (``experts train``)."""
 
     @property
     def batch_size(self) -> int:

@@ -38,6 +38,7 @@ from gmmil_jax.experts import (
 from gmmil_jax.networks import make_policy
 from gmmil_jax.rollout import policy_act_fn
 from gmmil_jax.loop import TrainingDivergedError, train
+from gmmil_jax.loop.hooks import BEST_DIR, best_record
 from gmmil_jax.runs import RunFolderError, environment_info, load_run_config
 from gmmil_jax.trainer import WARM_START_FIELDS
 
@@ -51,9 +52,11 @@ EXPERT_SETTINGS = {
 }
 # MuJoCo experts: the protocol's 50,000-pair batch, running observation statistics (the
 # state distribution moves far from the initial policy's), as many iterations as the
-# wall budget (--max-minutes) allows; evaluated every 4 chunks.
+# wall budget (--max-minutes) allows; evaluated every 4 chunks, the best evaluation's
+# networks kept (TRPO's return oscillates late in training; the shipped state is the
+# better of the last and the best, re-evaluated on fresh episodes).
 for _task in ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid"):
-    EXPERT_SETTINGS[_task] = dict(iterations=5000, obs_norm="running", eval_every=4)
+    EXPERT_SETTINGS[_task] = dict(iterations=5000, obs_norm="running", eval_every=4, keep_best=True)
 
 
 def _stop_by(args: argparse.Namespace) -> float | None:
@@ -92,9 +95,13 @@ def cmd_train(args: argparse.Namespace) -> None:
             overrides["policy_hidden"] = tuple(overrides["policy_hidden"])
             previous_s = float(previous.get("wall_time_s", 0.0))
         for name in ("iterations", "max_minutes", "num_envs", "rollout_length", "eval_episodes",
-                     "chunk_size"):  # fmt: skip
+                     "eval_every", "chunk_size"):  # fmt: skip
             if getattr(args, name) is not None:  # 0 too: validate() says what is wrong
                 overrides[name] = getattr(args, name)
+        if args.max_kl is not None:
+            overrides["trpo"] = dict(max_kl=args.max_kl)
+        if args.keep_best is not None:
+            overrides["keep_best"] = args.keep_best
         config = preset(
             args.env,
             algo="true-reward",
@@ -116,9 +123,9 @@ def cmd_train(args: argparse.Namespace) -> None:
     summary = dict(json.loads(summary_file.read_text()), train_wall_s=wall)
     summary_file.write_text(json.dumps(summary, indent=2))
     per_seed = result.eval_returns.mean(axis=1)
-    best = int(np.argmax(per_seed))
-    trainer_state = jax.tree.map(lambda x: x[best], result.state)
-    params, stats = trainer_state.policy_params, trainer_state.obs_stats
+    networks, shipped_state = _shipped_networks(result)
+    chosen = jax.tree.map(lambda x: x[shipped_state["seed_index"]], networks)
+    params, stats = chosen["policy_params"], chosen["obs_stats"]
     spec = envs.spec(args.env)
     policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, config.policy_hidden)
     # A fresh evaluation (new seed) for the record, so selection does not bias it upward.
@@ -129,7 +136,8 @@ def cmd_train(args: argparse.Namespace) -> None:
         ),
         random_return=random_policy_return(args.env, episodes=args.random_episodes),
         seed_eval_returns=[float(x) for x in per_seed],
-        chosen_seed=config.seed + best,
+        chosen_seed=config.seed + shipped_state["seed_index"],
+        shipped_state=shipped_state,
         train_config=to_dict(config),
         iterations=result.summary["iterations"],
         env_steps_per_seed=result.summary["env_steps_per_seed"],
@@ -145,17 +153,39 @@ def cmd_train(args: argparse.Namespace) -> None:
     save_expert(out, args.env, config.policy_hidden, params, stats, info)
     # Every seed's networks and moments, so that a later session can continue training
     # (`--continue-from`) where a wall budget stopped this one.
-    checkpoints.save(
-        out / "train_state",
-        0,
-        {k: jax.device_get(getattr(result.state, k)) for k in WARM_START_FIELDS},
-        keep=1,
-    )
+    checkpoints.save(out / "train_state", 0, networks, keep=1)
     print(
         f"saved expert of {args.env} to {out}: return {returns.mean():.1f} ± {returns.std():.1f} "
         f"(random {info['random_return']['mean']:.1f}), {wall:.0f} s, "
         f"{info['env_steps_per_seed']:,} env steps per seed"
     )
+
+
+def _shipped_networks(result) -> tuple[dict, dict]:
+    """The networks an expert ships (``WARM_START_FIELDS``, every seed ``[S, ...]``) and
+    which state they are: the last, or with ``keep_best`` the run's best evaluation where
+    its best seed's mean sampled return beats the last one's (``{"snapshot", "iteration",
+    "seed_index", "eval_return"}``; that return is the selecting evaluation's, biased up
+    by the selection: the record's ``eval_return`` comes from fresh episodes)."""
+    per_seed = result.eval_returns.mean(axis=1)
+    networks = {k: jax.device_get(getattr(result.state, k)) for k in WARM_START_FIELDS}
+    seed = int(np.argmax(per_seed))
+    shipped = dict(
+        snapshot="last",
+        iteration=int(result.summary["iterations"]),
+        seed_index=seed,
+        eval_return=float(per_seed[seed]),
+    )
+    best = best_record(result.run_dir)
+    if best is not None and best["eval_return"] > shipped["eval_return"]:
+        _, networks = checkpoints.restore(result.run_dir / BEST_DIR, networks)
+        shipped = dict(
+            snapshot="best evaluation",
+            iteration=int(best["iteration"]),
+            seed_index=int(best["seed"]),
+            eval_return=float(best["eval_return"]),
+        )
+    return networks, shipped
 
 
 def _previous_expert(args: argparse.Namespace) -> dict | None:
@@ -216,6 +246,9 @@ def _accumulated(previous: dict, info: dict) -> dict:
     own = {k: info.get(k) for k in ("run", "iterations", "environment")}
     own["wall_time_s"] = info["wall_time_s"] - float(previous.get("wall_time_s", 0.0))
     sessions.append(own)
+    shipped = info.get("shipped_state")
+    if shipped:  # on the whole record's iteration scale, like the curve
+        info = dict(info, shipped_state=dict(shipped, iteration=offset + shipped["iteration"]))
     return dict(
         info,
         iterations=offset + info["iterations"],
@@ -340,6 +373,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-envs", type=int, default=None, help="override environments per seed")
     p.add_argument("--rollout-length", type=int, default=None, help="override steps per iteration")
     p.add_argument("--eval-episodes", type=int, default=None, help="override evaluation episodes")
+    p.add_argument(
+        "--eval-every", type=int, default=None, help="override chunks between evaluations"
+    )
+    p.add_argument(
+        "--max-kl", type=float, default=None, help="override TRPO's KL step bound (trpo.max_kl)"
+    )
+    p.add_argument(
+        "--keep-best",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="ship the best evaluation's networks where they beat the last "
+        "(default: on for the MuJoCo tasks)",
+    )
     p.add_argument(
         "--chunk-size",
         type=int,

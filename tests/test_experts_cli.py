@@ -103,3 +103,49 @@ def test_a_nonpositive_deadline_is_a_clear_error(tmp_path, capsys):
     assert code != 0
     err = capsys.readouterr().err
     assert "--deadline-minutes must be positive" in err and len(err.strip().splitlines()) == 1
+
+
+def test_keep_best_keeps_the_best_evaluation_of_the_run(tmp_path):
+    out, runs = tmp_path / "best", tmp_path / "runs"
+    main(["train", *SMALL, "--iterations", "6", "--chunk-size", "1", "--eval-every", "1",
+          "--keep-best", "--out", str(out), "--run-dir", str(runs)])  # fmt: skip
+    run = next(runs.iterdir())
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    evals = [(max(r["eval_return"]), r["iteration"], int(np.argmax(r["eval_return"])))
+             for r in rows if "eval_return" in r]  # fmt: skip
+    top = max(evals, key=lambda e: e[0])  # the first of equal maxima: a later tie does not replace it
+    best = json.loads((run / "best.json").read_text())
+    assert (best["eval_return"], best["iteration"], best["seed"]) == pytest.approx(top)
+    assert checkpoints.latest_step(run / "best") == best["iteration"]
+    record = json.loads((out / "expert.json").read_text())
+    shipped = record["shipped_state"]
+    if best["eval_return"] > evals[-1][0]:
+        assert shipped["snapshot"] == "best evaluation" and shipped["iteration"] == best["iteration"]
+    else:
+        assert shipped["snapshot"] == "last" and shipped["iteration"] == 6
+
+
+def test_the_shipped_networks_are_the_best_evaluations_where_it_beats_the_last(tmp_path):
+    from types import SimpleNamespace
+
+    from gmmil_jax.expert_app import _shipped_networks
+    from gmmil_jax.trainer import WARM_START_FIELDS
+
+    def nets(value):
+        return {k: {"w": np.full((2, 3), value, np.float32)} for k in WARM_START_FIELDS}
+
+    checkpoints.save(tmp_path / "best", 4, nets(1.0), keep=1)
+    (tmp_path / "best.json").write_text(json.dumps(dict(iteration=4, seed=1, eval_return=50.0)))
+
+    def result(last_returns):
+        state = SimpleNamespace(**nets(2.0))
+        returns = np.array(last_returns, np.float32)[:, None]
+        return SimpleNamespace(state=state, eval_returns=returns, run_dir=tmp_path,
+                               summary=dict(iterations=8))  # fmt: skip
+
+    networks, shipped = _shipped_networks(result([10.0, 40.0]))
+    assert shipped == dict(snapshot="best evaluation", iteration=4, seed_index=1, eval_return=50.0)
+    np.testing.assert_array_equal(networks["policy_params"]["w"], 1.0)
+    networks, shipped = _shipped_networks(result([60.0, 40.0]))
+    assert shipped == dict(snapshot="last", iteration=8, seed_index=0, eval_return=60.0)
+    np.testing.assert_array_equal(networks["policy_params"]["w"], 2.0)
