@@ -113,14 +113,15 @@ def test_keep_best_keeps_the_best_evaluation_of_the_run(tmp_path):
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     evals = [(max(r["eval_return"]), r["iteration"], int(np.argmax(r["eval_return"])))
              for r in rows if "eval_return" in r]  # fmt: skip
-    top = max(evals, key=lambda e: e[0])  # the first of equal maxima: a later tie does not replace it
+    top = max(evals, key=lambda e: e[0])  # the first of equal maxima: a tie does not replace it
     best = json.loads((run / "best.json").read_text())
     assert (best["eval_return"], best["iteration"], best["seed"]) == pytest.approx(top)
     assert checkpoints.latest_step(run / "best") == best["iteration"]
     record = json.loads((out / "expert.json").read_text())
     shipped = record["shipped_state"]
     if best["eval_return"] > evals[-1][0]:
-        assert shipped["snapshot"] == "best evaluation" and shipped["iteration"] == best["iteration"]
+        assert shipped["snapshot"] == "best evaluation"
+        assert shipped["iteration"] == best["iteration"]
     else:
         assert shipped["snapshot"] == "last" and shipped["iteration"] == 6
 

@@ -79,9 +79,8 @@ class RunFolder:
         if not float(per_seed[seed]) > self.best:
             return
         host = to_host(p.state)
-        checkpoints.save(
-            self.path / BEST_DIR, p.iteration, {k: getattr(host, k) for k in WARM_START_FIELDS}, keep=1
-        )
+        networks = {k: getattr(host, k) for k in WARM_START_FIELDS}
+        checkpoints.save(self.path / BEST_DIR, p.iteration, networks, keep=1)
         self.best = float(per_seed[seed])
         record = dict(iteration=p.iteration, seed=seed, eval_return=self.best)
         if self.main:
