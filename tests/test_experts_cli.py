@@ -150,3 +150,14 @@ def test_the_shipped_networks_are_the_best_evaluations_where_it_beats_the_last(t
     networks, shipped = _shipped_networks(result([60.0, 40.0]))
     assert shipped == dict(snapshot="last", iteration=8, seed_index=0, eval_return=60.0)
     np.testing.assert_array_equal(networks["policy_params"]["w"], 2.0)
+
+
+def test_a_resumed_run_keeps_its_best_so_far(tmp_path):
+    """A resumed run compares later evaluations with the best one before the cut."""
+    from gmmil_jax.config import preset
+    from gmmil_jax.loop.hooks import RunFolder
+
+    config = preset("cartpole", algo="true-reward", keep_best=True)
+    assert RunFolder(tmp_path, config, 1, 0, None).best == -np.inf
+    (tmp_path / "best.json").write_text(json.dumps(dict(iteration=3, seed=0, eval_return=42.5)))
+    assert RunFolder(tmp_path, config, 1, 3, None).best == 42.5
