@@ -8,8 +8,10 @@
 #   rm .whl/{pyopengl,glfw,flask,flask_cors}-*.whl   # rendering and viewers only: keeps the call under 64 MiB
 #   bash benchmarks/gpu_queue.sh prepare         # .gpu/src.tar.gz = git archive HEAD (less results/ and
 #                                                # the experts, which come from the tree), .gpu/commit
-# One hold, three device calls (carry [".whl", ".gpu"]), each made at once after the last:
-#   bash benchmarks/gpu_queue.sh start && bash benchmarks/gpu_queue.sh wait
+# One hold, three or four device calls (carry [".whl", ".gpu"]), each made at once after the
+# last; the first wait short, so a machine taken back mid-hold has already handed back its
+# first piece (NOTES item 20: one was taken back ~8 minutes into a 520-second wait):
+#   bash benchmarks/gpu_queue.sh start && QUEUE_WAIT_S=300 bash benchmarks/gpu_queue.sh wait
 #   bash benchmarks/gpu_queue.sh wait
 #   bash benchmarks/gpu_queue.sh wait
 # After each call, here: `bash benchmarks/gpu_queue.sh keep <files_at>` (a copy in
