@@ -1,16 +1,16 @@
-"""The hooks ``train`` runs after each chunk: the run folder, the progress line.
+"""The hooks ``train`` runs after each chunk: the run folder (with the best evaluation's
+networks where ``keep_best``), the progress line.
 
 Only process 0 writes metrics and TensorBoard and logs; the checkpoint is collective.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
-
-import json
 
 from gmmil_jax import checkpoints, distributed, experts, runs
 from gmmil_jax.config import TrainConfig
