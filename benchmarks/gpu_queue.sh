@@ -4,10 +4,12 @@
 # goes back), which it imports from its own folder; the dry run overlays all three).
 #
 # Here, before a hold (commit first: the device runs HEAD, not the shared working tree):
-#   bash /work/shared/tools/device_wheels.sh     # .whl/ (once)
-#   rm .whl/{pyopengl,glfw,flask,flask_cors}-*.whl   # rendering and viewers only: keeps the call under 64 MiB
+#   bash benchmarks/gpu_queue.sh wheels          # .whl/ (once): the wheels the queue imports, at the
+#                                                # versions installed here (35 MiB; shared/tools/device_wheels.sh
+#                                                # stops at mujoco-core, which mujoco 3.17 does not have)
 #   bash benchmarks/gpu_queue.sh prepare         # .gpu/src.tar.gz = git archive HEAD (less results/ and
-#                                                # the experts, which come from the tree), .gpu/commit
+#                                                # the experts, which come from the tree), .gpu/commit;
+#                                                # refuses a .whl/ without a wheel the queue needs
 # One hold, three or four device calls (carry [".whl", ".gpu"]), each made at once after the
 # last; the first wait short, so a machine taken back mid-hold has already handed back its
 # first piece (NOTES item 20: one was taken back ~8 minutes into a 520-second wait):
@@ -33,9 +35,32 @@ root=${QUEUE_ROOT:-/tmp/queue}
 gpu=${QUEUE_GPU_DIR:-.gpu}
 cmd=${1:-}
 
+# What the device lacks and the queue imports (the device tool's KINDS.md lists what it has).
+WHEELS="mujoco mujoco-mjx brax jaxopt ml-collections tensorboardx trimesh gymnasium farama-notifications cloudpickle"
+
 case "$cmd" in
+wheels)  # here, once: Python 3.12 x86-64 wheels into .whl/, at the versions installed here
+  set -e
+  git check-ignore -q .whl/x || { echo ".whl is not ignored by git" >&2; exit 1; }
+  mkdir -p .whl
+  for name in $WHEELS; do
+    version=$(python3 -m pip show "$name" 2>/dev/null | awk '/^Version:/{print $2}')
+    [ -n "$version" ] || { echo "$name is not installed here: pip install -e . first" >&2; exit 1; }
+    python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
+      --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+      --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl "$name==$version"
+  done
+  du -sh .whl
+  ;;
 prepare)
   set -e
+  if [ "${QUEUE_SKIP_WHEELS:-0}" != 1 ]; then  # a start spent on a missing wheel is a start lost
+    for name in $WHEELS; do
+      stem=$(echo "$name" | tr - _)
+      ls .whl/"$stem"-*.whl >/dev/null 2>&1 || ls .whl/"$name"-*.whl >/dev/null 2>&1 || {
+        echo "no $name wheel in .whl/: run 'bash benchmarks/gpu_queue.sh wheels' first" >&2; exit 1; }
+    done
+  fi
   mkdir -p "$gpu/state"
   case "$(realpath "$gpu")/" in  # inside the repo it must be ignored (it travels by carry)
     "$(git rev-parse --show-toplevel)"/*)

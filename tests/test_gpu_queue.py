@@ -194,3 +194,23 @@ def test_snapshot_leaves_the_experts_to_the_tree_and_start_checks_them(tmp_path)
     assert out.returncode != 0
     assert "gmmil_jax/experts is not the snapshot's" in out.stdout + out.stderr
     assert not (root / "pid").exists()  # nothing started
+
+
+@pytest.mark.skipif(not _git_ok(), reason="needs the repository's git history (git archive)")
+def test_prepare_refuses_a_wheel_folder_without_a_wheel_the_queue_imports(tmp_path):
+    """A start spent on a device without mujoco-mjx would be a start lost: `prepare` (the
+    real one, wheels checked) names the first missing wheel and writes no snapshot."""
+    repo = tmp_path / "repo"
+    subprocess.run(["git", "clone", "-q", str(REPO), str(repo)], check=True)
+    shutil.copy2(SCRIPT, repo / "benchmarks" / "gpu_queue.sh")  # this version of it
+    (repo / ".whl").mkdir()
+    (repo / ".whl" / "mujoco-3.17.0-cp312-cp312-manylinux_2_28_x86_64.whl").write_bytes(b"")
+    env = dict(os.environ, QUEUE_GPU_DIR=str(tmp_path / "gpu"))
+    env.pop("QUEUE_SKIP_WHEELS", None)
+    out = subprocess.run(
+        ["bash", "benchmarks/gpu_queue.sh", "prepare"], cwd=repo, env=env, capture_output=True,
+        text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "no mujoco-mjx wheel in .whl/: run 'bash benchmarks/gpu_queue.sh wheels' first" in out.stderr
+    assert not (tmp_path / "gpu" / "src.tar.gz").exists()
