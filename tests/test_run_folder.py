@@ -174,10 +174,21 @@ def start_slow_hopper(tmp_path, name):
             "--name", name, "--compile-cache", "off"]  # fmt: skip
     env = dict(_env(), PYTHONUNBUFFERED="1")
     env.pop("JAX_COMPILATION_CACHE_DIR")  # compile for real
+    _let_the_child_receive_sigint()
     return subprocess.Popen(
         [sys.executable, "-m", "gmmil_jax.run", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
+
+
+def _let_the_child_receive_sigint() -> None:
+    """A shell's background job without job control (`cmd &` in a script, as CI or `nohup`
+    may start the suite) begins with SIGINT ignored; a child inherits an ignored signal,
+    and Python keeps an ignored SIGINT ignored, as it should, so the test would wait out
+    its timeout instead of testing the answer (what session 14's two "failures under load"
+    were). A caught signal is reset to its default on exec: catch it here, then."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def interrupt(proc):
