@@ -56,8 +56,7 @@ prepare)
   set -e
   if [ "${QUEUE_SKIP_WHEELS:-0}" != 1 ]; then  # a start spent on a missing wheel is a start lost
     for name in $WHEELS; do
-      stem=$(echo "$name" | tr - _)
-      ls .whl/"$stem"-*.whl >/dev/null 2>&1 || ls .whl/"$name"-*.whl >/dev/null 2>&1 || {
+      ls .whl/"${name//-/_}"-*.whl >/dev/null 2>&1 || {  # a wheel's name has _ for -
         echo "no $name wheel in .whl/: run 'bash benchmarks/gpu_queue.sh wheels' first" >&2; exit 1; }
     done
   fi
