@@ -43,13 +43,16 @@ wheels)  # here, once: Python 3.12 x86-64 wheels into .whl/, at the versions ins
   set -e
   git check-ignore -q .whl/x || { echo ".whl is not ignored by git" >&2; exit 1; }
   mkdir -p .whl
+  specs=()
   for name in $WHEELS; do
     version=$(python3 -m pip show "$name" 2>/dev/null | awk '/^Version:/{print $2}')
     [ -n "$version" ] || { echo "$name is not installed here: pip install -e . first" >&2; exit 1; }
-    python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
-      --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
-      --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl "$name==$version"
+    specs+=("$name==$version")
   done
+  # the same flags as benchmarks/peer_wheels.sh (the peer's wheels, another folder)
+  python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
+    --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+    --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl "${specs[@]}"
   du -sh .whl
   ;;
 prepare)
