@@ -61,7 +61,7 @@ from mujoco import mjx
 
 from gmmil_jax import envs
 from gmmil_jax.envs.base import Env, State
-from gmmil_jax.envs.mujoco import MUJOCO_TASKS
+from gmmil_jax.envs.mujoco import MUJOCO_TASKS, gymnasium_asset_path, load_model
 from gmmil_jax.envs.wrappers import BatchedEnv
 
 GYM_IDS = {
@@ -362,6 +362,27 @@ def test_spec_and_model(name, tasks):
     assert env.backend == "mjx"
     assert env.mj_model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
     assert envs.spec(name, backend="mjx") == env.spec
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_model_equals_gymnasiums_load_and_compiles_without_a_warning(name, tmp_path, monkeypatch):
+    """``load_model`` against ``MjModel.from_xml_path`` (how gymnasium loads the asset):
+    every numeric array equal, half_cheetah's deprecated ``settotalmass`` included, and no
+    MuJoCo warning (MuJoCo appends each one to ./MUJOCO_LOG.TXT)."""
+    xml_file = MUJOCO_TASKS[name].xml_file
+    monkeypatch.chdir(tmp_path)
+    model = load_model(xml_file)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists(), (tmp_path / "MUJOCO_LOG.TXT").read_text()
+    reference = mujoco.MjModel.from_xml_path(gymnasium_asset_path(xml_file))
+    compared = 0
+    for field in dir(reference):
+        value = getattr(reference, field)
+        if not field.startswith("_") and isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(getattr(model, field), value, err_msg=field)
+            compared += 1
+    assert compared > 100
+    if name == "halfcheetah":
+        assert model.body_mass.sum() == pytest.approx(14.0)
 
 
 # ---------------------------------------------------------------------------- one step

@@ -79,6 +79,7 @@ from gmmil_jax.envs.mujoco_task import (
     cfrc_ext,
     cinert,
     gymnasium_asset_path,
+    load_model,
 )
 
 __all__ = [
@@ -95,6 +96,7 @@ __all__ = [
     "Reacher",
     "Walker2d",
     "gymnasium_asset_path",
+    "load_model",
     "make_brax_task",
 ]
 

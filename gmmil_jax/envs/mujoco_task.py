@@ -1,9 +1,9 @@
 """What the six MuJoCo tasks share: the model, the physics profile, the physics step.
 
-``MujocoTask`` loads gymnasium's XML asset (``gymnasium_asset_path``), builds the
-``mujoco.MjModel`` and its ``mjx.Model`` once per instance, applies the physics profile
-(``FastPhysics``) and steps the physics on a backend of ``gmmil_jax.envs.engines`` (MJX or
-MuJoCo's C engine). The tasks (observation, reward, termination, resets) are its
+``MujocoTask`` loads gymnasium's XML asset (``gymnasium_asset_path``, ``load_model``),
+builds the ``mujoco.MjModel`` and its ``mjx.Model`` once per instance, applies the physics
+profile (``FastPhysics``) and steps the physics on a backend of ``gmmil_jax.envs.engines``
+(MJX or MuJoCo's C engine). The tasks (observation, reward, termination, resets) are its
 subclasses in ``gmmil_jax.envs.mujoco``.
 
 Physics profiles (``physics=`` of ``gmmil_jax.envs.make``; ``spec.physics_profile``).
@@ -60,7 +60,15 @@ from gmmil_jax.envs.base import State, TaskEnv, TaskSpec, check_action, check_ph
 from gmmil_jax.envs.engines import CEngine, HostData, resolve_backend
 from gmmil_jax.envs.mjx_cpu import use_hlo_cholesky_on_cpu
 
-__all__ = ["FastPhysics", "MujocoTask", "body_id", "cfrc_ext", "cinert", "gymnasium_asset_path"]
+__all__ = [
+    "FastPhysics",
+    "MujocoTask",
+    "body_id",
+    "cfrc_ext",
+    "cinert",
+    "gymnasium_asset_path",
+    "load_model",
+]
 
 
 def gymnasium_asset_path(xml_file: str) -> str:
@@ -77,6 +85,28 @@ def gymnasium_asset_path(xml_file: str) -> str:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"gymnasium asset {xml_file} not found at {path}")
     return path
+
+
+def load_model(xml_file: str) -> mujoco.MjModel:
+    """Compile gymnasium's asset ``xml_file`` into the ``MjModel`` that
+    ``MjModel.from_xml_path`` gives (gymnasium's own load), every array equal.
+
+    One attribute is applied apart: ``<compiler settotalmass="M">`` (half_cheetah's 14,
+    which scales every body's mass and inertia so that they sum to M). MuJoCo 3.x
+    deprecates it with a warning on each compile, written to stderr and to
+    ``./MUJOCO_LOG.TXT`` of whoever runs the task, and will drop it (which would silently
+    give halfcheetah a 21.2 kg cheetah). So the spec is compiled without it and the
+    compiled model rescaled as the warning advises: ``mj_setTotalmass(model, M)``, then
+    ``mj_setConst`` for the constants that depend on the masses.
+    """
+    spec = mujoco.MjSpec.from_file(gymnasium_asset_path(xml_file))
+    total_mass = spec.compiler.settotalmass
+    spec.compiler.settotalmass = -1.0  # MuJoCo's "unset"
+    model = spec.compile()
+    if total_mass > 0:
+        mujoco.mj_setTotalmass(model, total_mass)
+        mujoco.mj_setConst(model, mujoco.MjData(model))
+    return model
 
 
 def cfrc_ext(d: mjx.Data | HostData) -> jax.Array:
@@ -151,7 +181,7 @@ class MujocoTask(TaskEnv):
     def __init__(self, physics: str = "faithful", backend: str = "auto"):
         check_physics_profile(physics)
         backend = resolve_backend(backend)
-        model = mujoco.MjModel.from_xml_path(gymnasium_asset_path(self.xml_file))
+        model = load_model(self.xml_file)
         self._configure(model)
         if physics == "fast":
             self.fast_physics.apply(model)
