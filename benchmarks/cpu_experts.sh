@@ -20,17 +20,13 @@ for item in $1; do
   rm -rf "$OUT_ROOT/$task.new"
   if python -m gmmil_jax.experts train --env "$task" --num-seeds "${EXPERT_SEEDS:-1}" \
       --deadline-minutes "$minutes" --run-dir "${RUN_DIR:-runs}" "${more[@]}" ${EXPERT_ARGS:-}; then
-    # keep the continued expert only if it is at least as good as the one it continued
-    python - "$OUT_ROOT/$task" "$OUT_ROOT/$task.new" <<'PY'
-import json, shutil, sys
-from pathlib import Path
-old, new = Path(sys.argv[1]), Path(sys.argv[2])
-ret = lambda p: json.loads((p / "expert.json").read_text())["eval_return"]["mean"]
-if not (old / "expert.json").exists() or ret(new) >= ret(old):
-    shutil.rmtree(old, ignore_errors=True); new.rename(old); print(f"kept new expert: {ret(old):.1f}")
-else:
-    print(f"new {ret(new):.1f} < old {ret(old):.1f}: old kept"); shutil.rmtree(new)
-PY
+    # the continued expert's policy only if it evaluated at least as well; its training
+    # state either way (the next --continue-from starts where this stretch stopped)
+    if [ -d "$OUT_ROOT/$task/train_state" ]; then
+      python -m gmmil_jax.experts keep "$OUT_ROOT/$task" "$OUT_ROOT/$task.new"
+    else
+      rm -rf "$OUT_ROOT/$task" && mv "$OUT_ROOT/$task.new" "$OUT_ROOT/$task"
+    fi
     # humanoid's protocol sizes reach 240 trajectories (~0.4 GB): the record stays in
     # expert.json and load_demos regenerates the set on first use, so the file is not kept
     n=25; [ "$task" = humanoid ] && n=240

@@ -7,12 +7,15 @@ train  TRPO on the true reward, several seeds vmapped; the best seed (by evaluat
        return) is saved with its evaluation, the random policy's return and the config.
 demos  stochastic rollouts of a saved expert, written as a demonstration dataset.
 show   the shipped experts and their returns.
+keep   after a continued stretch: the better-evaluated policy of two expert folders, and
+       the newer one's training state either way.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -290,6 +293,62 @@ def cmd_demos(args: argparse.Namespace) -> None:
     )
 
 
+TRAINING_KEYS = (
+    "iterations",
+    "env_steps_per_seed",
+    "curve",
+    "sessions",
+    "run",
+    "wall_time_s",
+    "compile_s",
+    "train_config",
+    "environment",
+)
+"""What an expert record says of the training behind its ``train_state/`` (the rest, of
+the policy it ships: ``eval_return``, ``shipped_state``, ``demos``, …)."""
+
+
+def kept_record(old: dict, new: dict) -> dict:
+    """The record of ``old``'s policy with ``new``'s training state, where ``new`` (a
+    stretch continued from ``old``) evaluated worse on fresh episodes: the policy fields
+    stay ``old``'s, ``TRAINING_KEYS`` are ``new``'s (its totals include ``old``'s), and
+    ``unshipped`` keeps what the newer state measured, so that the stretch is neither
+    lost for the next ``--continue-from`` nor hidden."""
+    record = dict(old, **{k: new[k] for k in TRAINING_KEYS if k in new})
+    record["unshipped"] = {k: new.get(k) for k in ("eval_return", "shipped_state")}
+    return record
+
+
+def cmd_keep(args: argparse.Namespace) -> None:
+    old, new = Path(args.old), Path(args.new)
+    records = {}
+    for folder in (old, new):
+        if not (folder / "expert.json").is_file() or not (folder / "train_state").is_dir():
+            raise ExpertError(f"{folder}: no expert.json and train_state/ there")
+        records[folder] = json.loads((folder / "expert.json").read_text())
+    if records[old].get("task") != records[new].get("task"):
+        raise ExpertError(f"{old} and {new} are experts of different tasks")
+    if records[new].get("iterations", 0) < records[old].get("iterations", 0):
+        raise ExpertError(f"{new} has trained fewer iterations than {old}: not its continuation")
+    ret = {f: records[f]["eval_return"]["mean"] for f in (old, new)}
+    if ret[new] >= ret[old]:
+        shutil.rmtree(old)
+        new.rename(old)
+        print(f"kept new expert: {ret[new]:.1f} >= {ret[old]:.1f}")
+        return
+    # renames first, removals last: a crash in between leaves both states on disk
+    (old / "train_state").rename(old / "train_state.replaced")
+    (new / "train_state").rename(old / "train_state")
+    record = kept_record(records[old], records[new])
+    (old / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
+    shutil.rmtree(old / "train_state.replaced")
+    shutil.rmtree(new)
+    print(
+        f"new {ret[new]:.1f} < old {ret[old]:.1f}: old policy kept, with the new training "
+        f"state ({record['iterations']} iterations)"
+    )
+
+
 def cmd_show(args: argparse.Namespace) -> None:
     if args.json:
         write_summary(Path(args.json))
@@ -416,6 +475,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="output .npz (default: beside the expert)")
     p.add_argument("--force", action="store_true", help="replace an existing file")
     p.set_defaults(func=cmd_demos)
+    p = sub.add_parser(
+        "keep", help="keep the better policy of two expert folders and the newer training state"
+    )
+    p.add_argument("old", help="expert folder a stretch continued from (replaced or updated)")
+    p.add_argument("new", help="the continued stretch's expert folder (removed)")
+    p.set_defaults(func=cmd_keep)
     p = sub.add_parser("show", help="list the shipped experts")
     p.add_argument("--json", default=None, help="also write their records to this file")
     p.set_defaults(func=cmd_show)

@@ -161,3 +161,61 @@ def test_a_resumed_run_keeps_its_best_so_far(tmp_path):
     assert RunFolder(tmp_path, config, 1, 0, None).best == -np.inf
     (tmp_path / "best.json").write_text(json.dumps(dict(iteration=3, seed=0, eval_return=42.5)))
     assert RunFolder(tmp_path, config, 1, 3, None).best == 42.5
+
+
+def _expert_folder(path, task, iterations, eval_mean, marker):
+    """A stand-in expert folder: its record, a policy/ and a train_state/ telling which."""
+    for sub in ("policy", "train_state"):
+        (path / sub).mkdir(parents=True)
+        (path / sub / "from").write_text(marker)
+    record = dict(
+        task=task,
+        eval_return=dict(mean=eval_mean, std=1.0, episodes=50, sampling="stochastic"),
+        shipped_state=dict(snapshot="best evaluation", iteration=iterations - 1, seed_index=0),
+        demos=dict(num_trajectories=25, return_mean=eval_mean),
+        iterations=iterations,
+        env_steps_per_seed=100 * iterations,
+        curve=dict(iteration=list(range(iterations)), train_return=[], eval_return=[]),
+        sessions=[dict(iterations=iterations)],
+        wall_time_s=float(iterations),
+    )
+    (path / "expert.json").write_text(json.dumps(record))
+    return record
+
+
+def test_keep_ships_the_better_policy_and_the_newer_training_state(tmp_path, capsys):
+    old, new = tmp_path / "hopper", tmp_path / "hopper.new"
+    # a continued stretch that evaluated worse: the old policy, the new training state
+    before = _expert_folder(old, "hopper", 10, 3000.0, "old")
+    after = _expert_folder(new, "hopper", 15, 2900.0, "new")
+    assert main(["keep", str(old), str(new)]) == 0
+    assert "old policy kept" in capsys.readouterr().out
+    assert not new.exists() and not (old / "train_state.replaced").exists()
+    assert (old / "policy" / "from").read_text() == "old"
+    assert (old / "train_state" / "from").read_text() == "new"
+    record = json.loads((old / "expert.json").read_text())
+    for key in ("eval_return", "shipped_state", "demos"):
+        assert record[key] == before[key]
+    for key in ("iterations", "env_steps_per_seed", "curve", "sessions", "wall_time_s"):
+        assert record[key] == after[key]
+    assert record["unshipped"] == {k: after[k] for k in ("eval_return", "shipped_state")}
+    # the next stretch evaluates better: it replaces the folder whole
+    after = _expert_folder(new, "hopper", 20, 3100.0, "newer")
+    assert main(["keep", str(old), str(new)]) == 0
+    assert json.loads((old / "expert.json").read_text()) == after
+    assert (old / "policy" / "from").read_text() == "newer" and not new.exists()
+
+
+def test_keep_refuses_folders_that_are_not_one_expert_continued(tmp_path, capsys):
+    old, new = tmp_path / "old", tmp_path / "new"
+    _expert_folder(old, "hopper", 10, 3000.0, "old")
+    _expert_folder(new, "walker2d", 15, 2900.0, "new")
+    assert main(["keep", str(old), str(new)]) == 2
+    assert "different tasks" in capsys.readouterr().err
+    _expert_folder(tmp_path / "short", "hopper", 5, 2900.0, "short")
+    assert main(["keep", str(old), str(tmp_path / "short")]) == 2
+    assert "fewer iterations" in capsys.readouterr().err
+    assert main(["keep", str(old), str(tmp_path / "missing")]) == 2
+    assert "no expert.json" in capsys.readouterr().err
+    # nothing was touched
+    assert (old / "train_state" / "from").read_text() == "old" and new.is_dir()
