@@ -29,9 +29,15 @@ for item in $1; do
     fi
     # humanoid's protocol sizes reach 240 trajectories (~0.4 GB): the record stays in
     # expert.json and load_demos regenerates the set on first use, so the file is not kept
+    # (a record that has them is a kept old policy, demonstrated already: not redone)
     n=25; [ "$task" = humanoid ] && n=240
-    python -m gmmil_jax.experts demos --env "$task" --num-trajs $n --root "$OUT_ROOT" --force || true
-    [ "$task" = humanoid ] && rm -f "$OUT_ROOT/$task/demos.npz"
+    if python -c 'import json, sys; sys.exit("demos" not in json.load(open(sys.argv[1])))' \
+        "$OUT_ROOT/$task/expert.json"; then
+      echo "$task: the kept policy's demonstrations stay"
+    else
+      python -m gmmil_jax.experts demos --env "$task" --num-trajs $n --root "$OUT_ROOT" --force || true
+      [ "$task" = humanoid ] && rm -f "$OUT_ROOT/$task/demos.npz"
+    fi
   fi
   echo "$(date +%T) == $task done"
 done
