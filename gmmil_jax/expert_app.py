@@ -191,17 +191,23 @@ def _shipped_networks(result) -> tuple[dict, dict]:
     return networks, shipped
 
 
+def _continuable_record(folder: Path, label: str = "") -> dict:
+    """``folder/expert.json`` of an expert folder that can be continued (its
+    ``train_state/`` beside it); ``ExpertError`` naming ``label`` + ``folder`` otherwise."""
+    if not (folder / "train_state").is_dir() or not (folder / "expert.json").is_file():
+        raise ExpertError(
+            f"{label}{folder}: no expert.json and train_state/ there "
+            "(experts saved by this version keep both)"
+        )
+    return json.loads((folder / "expert.json").read_text())
+
+
 def _previous_expert(args: argparse.Namespace) -> dict | None:
     """The record of the expert ``--continue-from`` names (None without it)."""
     if not args.continue_from:
         return None
     folder = Path(args.continue_from)
-    if not (folder / "train_state").is_dir() or not (folder / "expert.json").is_file():
-        raise ExpertError(
-            f"--continue-from {folder}: no expert.json and train_state/ there "
-            "(experts saved by this version keep both)"
-        )
-    record = json.loads((folder / "expert.json").read_text())
+    record = _continuable_record(folder, "--continue-from ")
     if record.get("task") != args.env:
         raise ExpertError(
             f"--continue-from {folder} is an expert of '{record.get('task')}', not '{args.env}'"
@@ -321,11 +327,7 @@ def kept_record(old: dict, new: dict) -> dict:
 
 def cmd_keep(args: argparse.Namespace) -> None:
     old, new = Path(args.old), Path(args.new)
-    records = {}
-    for folder in (old, new):
-        if not (folder / "expert.json").is_file() or not (folder / "train_state").is_dir():
-            raise ExpertError(f"{folder}: no expert.json and train_state/ there")
-        records[folder] = json.loads((folder / "expert.json").read_text())
+    records = {folder: _continuable_record(folder) for folder in (old, new)}
     if records[old].get("task") != records[new].get("task"):
         raise ExpertError(f"{old} and {new} are experts of different tasks")
     if records[new].get("iterations", 0) < records[old].get("iterations", 0):
