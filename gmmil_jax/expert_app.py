@@ -333,12 +333,14 @@ def cmd_keep(args: argparse.Namespace) -> None:
     if records[new].get("iterations", 0) < records[old].get("iterations", 0):
         raise ExpertError(f"{new} has trained fewer iterations than {old}: not its continuation")
     ret = {f: records[f]["eval_return"]["mean"] for f in (old, new)}
+    # renames first, removals last: a crash in between leaves both states on disk
     if ret[new] >= ret[old]:
-        shutil.rmtree(old)
+        replaced = old.with_name(old.name + ".replaced")
+        old.rename(replaced)
         new.rename(old)
+        shutil.rmtree(replaced)
         print(f"kept new expert: {ret[new]:.1f} >= {ret[old]:.1f}")
         return
-    # renames first, removals last: a crash in between leaves both states on disk
     (old / "train_state").rename(old / "train_state.replaced")
     (new / "train_state").rename(old / "train_state")
     record = kept_record(records[old], records[new])
