@@ -334,6 +334,12 @@ def cmd_keep(args: argparse.Namespace) -> None:
         raise ExpertError(f"{new} has trained fewer iterations than {old}: not its continuation")
     ret = {f: records[f]["eval_return"]["mean"] for f in (old, new)}
     # renames first, removals last: a crash in between leaves both states on disk
+    for left in (old.with_name(old.name + ".replaced"), old / "train_state.replaced"):
+        if left.exists():
+            raise ExpertError(
+                f"{left} is left from an interrupted keep: {old} is complete without it; "
+                "remove it (or move it away to look at it) and run keep again"
+            )
     if ret[new] >= ret[old]:
         replaced = old.with_name(old.name + ".replaced")
         old.rename(replaced)

@@ -219,3 +219,15 @@ def test_keep_refuses_folders_that_are_not_one_expert_continued(tmp_path, capsys
     assert "no expert.json" in capsys.readouterr().err
     # nothing was touched
     assert (old / "train_state" / "from").read_text() == "old" and new.is_dir()
+
+
+@pytest.mark.parametrize("left", ["old.replaced", "old/train_state.replaced"])
+def test_keep_names_what_an_interrupted_keep_left(tmp_path, capsys, left):
+    old, new = tmp_path / "old", tmp_path / "new"
+    _expert_folder(old, "hopper", 10, 3000.0, "old")
+    _expert_folder(new, "hopper", 15, 3100.0 if left == "old.replaced" else 2900.0, "new")
+    (tmp_path / left).mkdir()
+    assert main(["keep", str(old), str(new)]) == 2
+    err = capsys.readouterr().err
+    assert "interrupted keep" in err and str(tmp_path / left) in err and "Traceback" not in err
+    assert (old / "train_state" / "from").read_text() == "old" and new.is_dir()
