@@ -1,0 +1,37 @@
+"""``experiments/expert_width.py``: a shipped expert's sampled return at a scaled width."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _scripts import load_script
+
+from gmmil_jax import envs
+from gmmil_jax.networks import make_policy
+
+width = load_script("experiments/expert_width.py")
+
+
+def test_scale_width_scales_sigma_and_nothing_else():
+    spec = envs.spec("reacher")
+    policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, (8,))
+    params = policy.init(jax.random.PRNGKey(0))
+    scaled = width.scale_width(params, 0.5)
+    for (path, before), after in zip(
+        jax.tree_util.tree_leaves_with_path(params), jax.tree_util.tree_leaves(scaled)
+    ):
+        if "log_std" in jax.tree_util.keystr(path):
+            np.testing.assert_allclose(jnp.exp(after), 0.5 * jnp.exp(before), rtol=1e-6)
+        else:
+            np.testing.assert_array_equal(after, before)
+    with pytest.raises(ValueError, match="positive"):
+        width.scale_width(params, 0.0)
+
+
+@pytest.mark.parametrize(
+    "env, message", [("cartpole", "discrete actions"), ("nosuchtask", "nosuchtask")]
+)
+def test_bad_tasks_are_one_line_errors(capsys, env, message):
+    assert width.main(["--env", env]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and message in err and "Traceback" not in err
