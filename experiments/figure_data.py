@@ -218,6 +218,49 @@ def training_length(name: str, config: dict[str, Any]) -> float:
     return float(config["iterations"])
 
 
+RUN_KEYS = frozenset(
+    ("num_seeds", "num_trajs", "seed", "max_minutes", "chunk_size", "run_dir", "name")
+)
+"""Config keys that say how a sweep was run, not what was trained: entries differing only in
+these (or in keys one of them lacks, from an older version) are one experiment."""
+
+PER_RUN_KEYS = (
+    "eval_curve",
+    "eval_curve_deterministic",
+    "train_return_curve",
+    "mmd2_curve",
+)
+"""An entry's lists with one row per run, in ``runs`` order."""
+
+
+def merge_entries(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any] | None:
+    """One entry of ``a``'s and ``b``'s runs where they are the same experiment at other
+    dataset sizes (two sweeps of one algorithm, e.g. size 4 in one session and 25 in the
+    next): configs equal but for ``RUN_KEYS``, the same evaluations (``table_deterministic``
+    in both or neither, the same ``eval_iteration``) and disjoint sizes. ``runs``, the
+    tables and ``PER_RUN_KEYS`` are joined, ``a`` first; ``merged_commits`` lists both
+    commits. None where they are not one experiment."""
+    ca, cb = a["config"], b["config"]
+    same = all(ca[k] == cb[k] for k in set(ca) & set(cb) - RUN_KEYS)
+    sizes_a, sizes_b = set(a["table"]), set(b["table"])
+    if not same or sizes_a & sizes_b or a.get("complete", True) != b.get("complete", True):
+        return None
+    if ("table_deterministic" in a) != ("table_deterministic" in b):
+        return None
+    if a.get("eval_iteration") != b.get("eval_iteration"):
+        return None
+    merged = dict(a, runs=a["runs"] + b["runs"], table={**a["table"], **b["table"]})
+    if "table_deterministic" in a:
+        merged["table_deterministic"] = {**a["table_deterministic"], **b["table_deterministic"]}
+    for key in PER_RUN_KEYS:
+        if key in a and key in b:
+            merged[key] = a[key] + b[key]
+        else:
+            merged.pop(key, None)
+    merged["merged_commits"] = [e.get("commit") for e in (a, b)]
+    return merged
+
+
 def select_entries(
     sweeps: Sequence[tuple[Path, dict[str, Any]]],
 ) -> dict[str, dict[str, dict[str, Any]]]:
@@ -225,32 +268,45 @@ def select_entries(
     order). Where several files have a task's algorithm, the chosen one is complete (not
     cut by ``--max-minutes``), then scored on the policy's mode (``table_deterministic``,
     results since issue 15: the released pipeline's evaluation, BC's released schedule),
-    then has the longest ``training_length``, then the most runs, then comes last. ``chosen`` holds ``entry``
-    (the algorithm's object), ``path``, ``expert``, ``random``, ``num_seeds`` and
-    ``length``. Tasks are in ``TASK_ORDER``, algorithms in file order; a task whose files
-    have no algorithm yet maps to ``{}``."""
+    then has the longest ``training_length``, then the most runs, then comes last; except
+    that files of one experiment at disjoint dataset sizes (``merge_entries``; the same
+    length, expert and random returns) are joined into one entry, ranked by its runs.
+    ``chosen`` holds ``entry`` (the algorithm's object), ``path`` (a list of paths where
+    joined), ``expert``, ``random``, ``num_seeds`` and ``length``. Tasks are in
+    ``TASK_ORDER``, algorithms in file order; a task whose files have no algorithm yet maps
+    to ``{}``."""
     chosen: dict[str, dict[str, dict[str, Any]]] = {}
+
+    def candidate(entry, name, path, result, order):
+        return dict(
+            entry=entry,
+            path=path,
+            expert=float(result["expert_return"]),
+            random=float(result["random_return"]),
+            num_seeds=len({run["seed"] for run in entry["runs"]}),
+            length=training_length(name, entry["config"]),
+            rank=(
+                bool(entry.get("complete", True)),
+                "table_deterministic" in entry,
+                training_length(name, entry["config"]),
+                len(entry["runs"]),
+                order,
+            ),
+            file_rank=(float(entry["config"]["iterations"]), len(entry["runs"]), order),
+        )
+
     for order, (path, result) in enumerate(sweeps):
         task = result["task"]
         chosen.setdefault(task, {})
         for name, entry in result["algorithms"].items():
-            cand = dict(
-                entry=entry,
-                path=path,
-                expert=float(result["expert_return"]),
-                random=float(result["random_return"]),
-                num_seeds=len({run["seed"] for run in entry["runs"]}),
-                length=training_length(name, entry["config"]),
-                rank=(
-                    bool(entry.get("complete", True)),
-                    "table_deterministic" in entry,
-                    training_length(name, entry["config"]),
-                    len(entry["runs"]),
-                    order,
-                ),
-                file_rank=(float(entry["config"]["iterations"]), len(entry["runs"]), order),
-            )
+            cand = candidate(entry, name, path, result, order)
             old = chosen[task].get(name)
+            if old is not None and cand["rank"][:3] == old["rank"][:3]:
+                same_scale = (old["expert"], old["random"]) == (cand["expert"], cand["random"])
+                merged = merge_entries(old["entry"], entry) if same_scale else None
+                if merged is not None:
+                    paths = old["path"] if isinstance(old["path"], list) else [old["path"]]
+                    cand = candidate(merged, name, paths + [path], result, order)
             if old is None or cand["rank"] > old["rank"]:
                 chosen[task][name] = cand
     known = [t for t in TASK_ORDER if t in chosen]

@@ -419,3 +419,35 @@ def test_reads_what_the_real_sweep_writes(tmp_path):
         [raw["table_deterministic"][n]["mean"] for n in ("1", "2")],
     )
     assert figures.main([str(tmp_path / "r"), "--out", str(tmp_path / "f")]) == 0
+
+
+def test_select_joins_one_experiment_run_at_other_sizes(tmp_path):
+    """GMMIL at size 1 in one file and at 4 in a later one (same length, config and
+    evaluations) is one entry of both; an entry that differs in what was trained, in length
+    or in sizes is not joined, and the usual ranking picks one."""
+    small = sweep_result("hopper", dict(gmmil=(50, 0.0), gail=(50, 0.0)), sizes=(1,))
+    large = sweep_result("hopper", dict(gmmil=(50, 5.0), gail=(40, 5.0)), sizes=(4,))
+    large["algorithms"]["gmmil"]["config"]["num_seeds"] = 2  # how it was run: no matter
+    files = [
+        write(tmp_path / "a" / "hopper.json", small),
+        write(tmp_path / "b" / "hopper.json", large),
+    ]
+    chosen = figures.select_entries([(f, figures.load_sweep(f)) for f in files])["hopper"]
+    gmmil = chosen["gmmil"]
+    assert gmmil["path"] == files
+    sizes, mean, _ = figures.dataset_size_points(gmmil)
+    np.testing.assert_array_equal(sizes, [1.0, 4.0])
+    for n, m, result in zip((1, 4), mean, (small, large)):
+        assert m == pytest.approx(result["algorithms"]["gmmil"]["table"][str(n)]["mean"])
+    assert [int(r["num_trajs"]) for r in gmmil["entry"]["runs"]] == [1, 1, 4, 4]
+    curve = figures.curve_points(gmmil, 4)
+    assert curve is not None and curve["mean"][-1] == pytest.approx(mean[1])
+    assert chosen["gail"]["path"] == files[0]  # 50 iterations beat 40: not one experiment
+    # another setting of what is trained, or overlapping sizes: not joined
+    other = sweep_result("hopper", dict(gmmil=(50, 5.0)), sizes=(4,))
+    other["algorithms"]["gmmil"]["config"]["updates_per_batch"] = 5
+    same_size = sweep_result("hopper", dict(gmmil=(50, 5.0)), sizes=(1,))
+    for second in (other, same_size):
+        f = write(tmp_path / "c" / "hopper.json", second)
+        pair = [(files[0], figures.load_sweep(files[0])), (f, figures.load_sweep(f))]
+        assert figures.select_entries(pair)["hopper"]["gmmil"]["path"] == f  # later wins
