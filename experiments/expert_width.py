@@ -51,16 +51,26 @@ def main(argv: list[str] | None = None) -> int:
         if envs.spec(args.env).discrete:
             raise ExpertError(f"'{args.env}' has discrete actions: its policy has no width")
         expert = load_expert(args.env)
-        widths = [x for k, x in jax.tree_util.tree_leaves_with_path(expert.params)
-                  if "log_std" in jax.tree_util.keystr(k)]  # fmt: skip
-        print(f"{args.env}: mean log σ {float(jnp.mean(widths[0])):.3f}, "
-              f"target {expert_target(args.env)}, record {expert.info['eval_return']['mean']:.1f}")  # fmt: skip
+        log_std = [
+            x
+            for k, x in jax.tree_util.tree_leaves_with_path(expert.params)
+            if "log_std" in jax.tree_util.keystr(k)
+        ]
+        record = expert.info["eval_return"]["mean"]
+        print(
+            f"{args.env}: mean log σ {float(jnp.mean(log_std[0])):.3f}, "
+            f"target {expert_target(args.env)}, record {record:.1f}"
+        )
         for c in args.scales:
             t = time.time()
-            act = policy_act_fn(expert.policy, scale_width(expert.params, c), expert.obs_stats, False)
+            params = scale_width(expert.params, c)
+            act = policy_act_fn(expert.policy, params, expert.obs_stats, False)
             r = evaluate_act(args.env, act, args.episodes, args.seed)
-            print(f"σ × {c:g}: {r.mean():.1f} ± {r.std():.1f} over {args.episodes} episodes, "
-                  f"{int((r < args.fall_below).sum())} below {args.fall_below:g} ({time.time() - t:.0f} s)")  # fmt: skip
+            falls = int((r < args.fall_below).sum())
+            print(
+                f"σ × {c:g}: {r.mean():.1f} ± {r.std():.1f} over {args.episodes} episodes, "
+                f"{falls} below {args.fall_below:g} ({time.time() - t:.0f} s)"
+            )
     except (ExpertError, KeyError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -35,3 +35,14 @@ def test_bad_tasks_are_one_line_errors(capsys, env, message):
     assert width.main(["--env", env]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and message in err and "Traceback" not in err
+
+
+def test_scale_one_is_the_shipped_policy(capsys):
+    """At σ × 1 the script's return is the shipped expert's own sampled evaluation."""
+    from gmmil_jax.experts import evaluate_act, load_expert
+
+    assert width.main(["--env", "reacher", "--scales", "1", "--episodes", "4", "--seed", "3"]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("σ × 1:")][0]
+    expert = load_expert("reacher")
+    returns = evaluate_act("reacher", expert.act_fn(False), 4, 3)
+    assert line.startswith(f"σ × 1: {returns.mean():.1f} ± {returns.std():.1f} over 4 episodes")
