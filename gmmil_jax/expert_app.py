@@ -327,31 +327,32 @@ def kept_record(old: dict, new: dict) -> dict:
 
 def cmd_keep(args: argparse.Namespace) -> None:
     old, new = Path(args.old), Path(args.new)
+    # renames first, removals last: a crash in between leaves both states on disk, under these
+    aside, state_aside = old.with_name(old.name + ".replaced"), old / "train_state.replaced"
+    for left in (aside, state_aside):
+        if left.exists():
+            raise ExpertError(
+                f"{left} is left from an interrupted keep: see which state {old} and {new} "
+                f"hold (their expert.json), put the expert you want at {old}, remove {left} "
+                "and run keep again"
+            )
     records = {folder: _continuable_record(folder) for folder in (old, new)}
     if records[old].get("task") != records[new].get("task"):
         raise ExpertError(f"{old} and {new} are experts of different tasks")
     if records[new].get("iterations", 0) < records[old].get("iterations", 0):
         raise ExpertError(f"{new} has trained fewer iterations than {old}: not its continuation")
     ret = {f: records[f]["eval_return"]["mean"] for f in (old, new)}
-    # renames first, removals last: a crash in between leaves both states on disk
-    for left in (old.with_name(old.name + ".replaced"), old / "train_state.replaced"):
-        if left.exists():
-            raise ExpertError(
-                f"{left} is left from an interrupted keep: {old} is complete without it; "
-                "remove it (or move it away to look at it) and run keep again"
-            )
     if ret[new] >= ret[old]:
-        replaced = old.with_name(old.name + ".replaced")
-        old.rename(replaced)
+        old.rename(aside)
         new.rename(old)
-        shutil.rmtree(replaced)
+        shutil.rmtree(aside)
         print(f"kept new expert: {ret[new]:.1f} >= {ret[old]:.1f}")
         return
-    (old / "train_state").rename(old / "train_state.replaced")
+    (old / "train_state").rename(state_aside)
     (new / "train_state").rename(old / "train_state")
     record = kept_record(records[old], records[new])
     (old / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
-    shutil.rmtree(old / "train_state.replaced")
+    shutil.rmtree(state_aside)
     shutil.rmtree(new)
     print(
         f"new {ret[new]:.1f} < old {ret[old]:.1f}: old policy kept, with the new training "
