@@ -27,6 +27,10 @@ from gmmil_jax.experts import ExpertError, evaluate_act, expert_target, load_exp
 from gmmil_jax.rollout import policy_act_fn
 
 
+def _is_log_std(path) -> bool:
+    return "log_std" in jax.tree_util.keystr(path)
+
+
 def scale_width(params, factor: float):
     """``params`` with every ``log_std`` leaf shifted by log ``factor`` (σ → factor·σ)."""
     if not factor > 0:
@@ -34,7 +38,7 @@ def scale_width(params, factor: float):
     shift = math.log(factor)
 
     def leaf(path, x):
-        return x + shift if "log_std" in jax.tree_util.keystr(path) else x
+        return x + shift if _is_log_std(path) else x
 
     return jax.tree_util.tree_map_with_path(leaf, params)
 
@@ -51,11 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         if envs.spec(args.env).discrete:
             raise ExpertError(f"'{args.env}' has discrete actions: its policy has no width")
         expert = load_expert(args.env)
-        log_std = [
-            x
-            for k, x in jax.tree_util.tree_leaves_with_path(expert.params)
-            if "log_std" in jax.tree_util.keystr(k)
-        ]
+        leaves = jax.tree_util.tree_leaves_with_path(expert.params)
+        log_std = [x for k, x in leaves if _is_log_std(k)]
         record = expert.info["eval_return"]["mean"]
         print(
             f"{args.env}: mean log σ {float(jnp.mean(log_std[0])):.3f}, "
