@@ -40,7 +40,7 @@ class TRPOConfig:
     accept_ratio: float = 0.1
     """Accept a step whose gain is at least this fraction of the predicted gain."""
     entropy_coef: float = 0.0
-    """Weight λ of the policy's causal-entropy bonus (GAIL's λ; see entropy_bonus)."""
+    """Weight λ of the policy's causal-entropy bonus (GAIL's λ; see entropy_bonus). With 'surrogate', λ < 0 penalises the entropy instead (it narrows a Gaussian policy's σ)."""
     entropy_bonus: Literal["reward", "surrogate"] = "reward"
     """Where λ enters: 'reward' adds −λ log π(a|s) of the sampling policy to every reward before GAE (the causal entropy, as GAIL's released code), 'surrogate' adds λ·H(π) to the TRPO surrogate (this package before)."""
 
@@ -406,8 +406,15 @@ def validate(config: TrainConfig) -> None:
         )
     if config.subsample is not None and config.subsample <= 0:
         raise ValueError(f"--subsample must be positive, got {config.subsample}")
-    if config.gail.entropy_reg < 0 or config.trpo.entropy_coef < 0:
-        raise ValueError("--gail.entropy-reg and --trpo.entropy-coef must be ≥ 0")
+    if config.gail.entropy_reg < 0:
+        raise ValueError(f"--gail.entropy-reg must be ≥ 0, got {config.gail.entropy_reg}")
+    if not math.isfinite(config.trpo.entropy_coef) or (
+        config.trpo.entropy_coef < 0 and config.trpo.entropy_bonus != "surrogate"
+    ):
+        raise ValueError(
+            f"--trpo.entropy-coef must be finite and ≥ 0 (got {config.trpo.entropy_coef}); "
+            "an entropy penalty (λ < 0) needs --trpo.entropy-bonus surrogate"
+        )
     if config.gail.lr <= 0 or config.bc.lr <= 0 or config.value.lr <= 0:
         raise ValueError("learning rates must be positive")
     if not 0.0 < config.bc.train_fraction < 1.0:

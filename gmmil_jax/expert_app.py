@@ -101,8 +101,11 @@ def cmd_train(args: argparse.Namespace) -> None:
                      "eval_every", "chunk_size"):  # fmt: skip
             if getattr(args, name) is not None:  # 0 too: validate() says what is wrong
                 overrides[name] = getattr(args, name)
-        if args.max_kl is not None:
-            overrides["trpo"] = dict(max_kl=args.max_kl)
+        trpo = {} if args.max_kl is None else dict(max_kl=args.max_kl)
+        if args.entropy_coef is not None:  # in the surrogate: λ < 0 narrows the Gaussian
+            trpo.update(entropy_coef=args.entropy_coef, entropy_bonus="surrogate")
+        if trpo:
+            overrides["trpo"] = trpo
         if args.keep_best is not None:
             overrides["keep_best"] = args.keep_best
         config = preset(
@@ -448,6 +451,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--max-kl", type=float, default=None, help="override TRPO's KL step bound (trpo.max_kl)"
+    )
+    p.add_argument(
+        "--entropy-coef",
+        type=float,
+        default=None,
+        help="add λ·H(π) to TRPO's surrogate (trpo.entropy_coef, entropy_bonus 'surrogate'); "
+        "λ < 0 penalises the entropy, narrowing the policy's σ faster than the KL bound alone",
     )
     p.add_argument(
         "--keep-best",

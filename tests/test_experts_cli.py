@@ -231,3 +231,16 @@ def test_keep_names_what_an_interrupted_keep_left(tmp_path, capsys, left):
     err = capsys.readouterr().err
     assert "interrupted keep" in err and str(tmp_path / left) in err and "Traceback" not in err
     assert (old / "train_state" / "from").read_text() == "old" and new.is_dir()
+
+
+def test_trpo_overrides_reach_the_run_config(tmp_path):
+    """``--max-kl`` and ``--entropy-coef`` (in the surrogate: λ < 0 is a penalty) are the
+    run's TRPO settings, as recorded in its config.json and the expert's train_config."""
+    out, runs = tmp_path / "x", tmp_path / "runs"
+    main(["train", *SMALL, "--iterations", "1", "--max-kl", "0.02", "--entropy-coef", "-0.05",
+          "--out", str(out), "--run-dir", str(runs)])  # fmt: skip
+    trpo = json.loads((next(runs.iterdir()) / "config.json").read_text())["config"]["trpo"]
+    want = dict(max_kl=0.02, entropy_coef=-0.05, entropy_bonus="surrogate")
+    assert {k: trpo[k] for k in want} == want
+    record = json.loads((out / "expert.json").read_text())
+    assert {k: record["train_config"]["trpo"][k] for k in want} == want

@@ -135,6 +135,10 @@ def test_help_documents_every_option():
         (["--env", "cartpole", "--gamma", "1.5"], "--gamma must be in"),
         (["--env", "cartpole", "--trpo.max-kl", "-1"], "--trpo.max-kl must be positive"),
         (
+            ["--env", "cartpole", "--trpo.entropy-coef", "-0.1"],
+            "an entropy penalty (λ < 0) needs --trpo.entropy-bonus surrogate",
+        ),
+        (
             ["--env", "cartpole", "--algo", "true-reward", "--shaping", "nope"],
             "unknown shaping 'nope'",
         ),

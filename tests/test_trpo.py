@@ -570,6 +570,31 @@ def test_trpo_step_zero_advantages_no_nan(discrete):
     _check_trpo_outcome(policy, apply, params, new_params, stats, obs, actions, adv, metrics, 0.01)
 
 
+@pytest.mark.parametrize("coef", [-0.5, 0.5])
+def test_trpo_step_entropy_term_moves_only_log_std_by_the_trust_region(coef):
+    """With zero advantages the surrogate is c_H · H(π) alone. For the state-independent
+    log σ of a D-dimensional Gaussian, H = Σ log σ + const and the Fisher block is 2·I
+    (KL ≈ Σ δ² for log σ moved by δ), with no coupling to the mean at θ_old. So the step
+    moves every log σ by δ = sign(c_H)·sqrt(max_kl / (D·(1 + cg_damping/2))) (the damped
+    trust region ½ sᵀ(F + d·I)s = max_kl), leaves the mean untouched, and c_H < 0 (the
+    penalty used for experts, ``experts train --entropy-coef``) narrows the policy."""
+    policy, params, stats, obs, actions, _, apply = _trpo_problem(False)
+    max_kl, damping = 0.01, 0.1
+    config = TRPOConfig(
+        max_kl=max_kl, cg_damping=damping, entropy_coef=coef, entropy_bonus="surrogate"
+    )
+    adv = jnp.zeros(obs.shape[0], jnp.float32)
+    new_params, metrics = jax.jit(
+        lambda p: trpo_step(policy, p, stats, obs, actions, adv, jax.random.key(7), config)
+    )(params)
+    (mean0, log_std0), (mean1, log_std1) = apply(params, stats, obs), apply(new_params, stats, obs)
+    dim = log_std0.shape[-1]
+    delta = np.sign(coef) * np.sqrt(max_kl / (dim * (1.0 + damping / 2.0)))
+    assert float(metrics.accepted) == 1.0
+    np.testing.assert_allclose(np.asarray(log_std1 - log_std0), delta, rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(mean1), np.asarray(mean0), atol=1e-6)
+
+
 def test_trpo_step_nan_advantage_leaves_params_unchanged():
     # A corrupted batch (one NaN advantage) makes g and every candidate NaN: the step
     # must be rejected with the old params returned, not NaN params.
