@@ -408,11 +408,11 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"--subsample must be positive, got {config.subsample}")
     if config.gail.entropy_reg < 0:
         raise ValueError(f"--gail.entropy-reg must be ≥ 0, got {config.gail.entropy_reg}")
-    if not math.isfinite(config.trpo.entropy_coef) or (
-        config.trpo.entropy_coef < 0 and config.trpo.entropy_bonus != "surrogate"
-    ):
+    if not math.isfinite(config.trpo.entropy_coef):
+        raise ValueError(f"--trpo.entropy-coef must be finite, got {config.trpo.entropy_coef}")
+    if config.trpo.entropy_coef < 0 and config.trpo.entropy_bonus != "surrogate":
         raise ValueError(
-            f"--trpo.entropy-coef must be finite and ≥ 0 (got {config.trpo.entropy_coef}); "
+            f"--trpo.entropy-coef {config.trpo.entropy_coef} < 0 in the reward: "
             "an entropy penalty (λ < 0) needs --trpo.entropy-bonus surrogate"
         )
     if config.gail.lr <= 0 or config.bc.lr <= 0 or config.value.lr <= 0:

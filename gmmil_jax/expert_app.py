@@ -62,6 +62,11 @@ for _task in ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
     EXPERT_SETTINGS[_task] = dict(iterations=5000, obs_norm="running", eval_every=4, keep_best=True)
 
 
+# `experts train` options that set the new run's TrainConfig (a --resume keeps its own).
+RUN_SETTINGS = ("iterations", "num_envs", "rollout_length", "eval_episodes", "eval_every",
+                "chunk_size", "max_kl", "entropy_coef", "keep_best")  # fmt: skip
+
+
 def _stop_by(args: argparse.Namespace) -> float | None:
     """``--deadline-minutes`` as a ``time.time()`` moment, counted from the command's start."""
     if args.deadline_minutes is None:
@@ -77,6 +82,12 @@ def cmd_train(args: argparse.Namespace) -> None:
         raise ExpertError(f"{out} already holds an expert; pass --force to replace it")
     previous_s = 0.0
     if args.resume:
+        ignored = [f"--{n.replace('_', '-')}" for n in RUN_SETTINGS if getattr(args, n) is not None]
+        if ignored:  # the resumed run keeps its config.json: these would be dropped silently
+            raise ExpertError(
+                f"--resume continues {args.resume} with its own settings; {', '.join(ignored)} "
+                "cannot change them (start a new stretch with --continue-from instead)"
+            )
         run = Path(args.resume)
         previous = _continued_record(run)
         summary = run / "summary.json"
@@ -97,8 +108,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             args.num_seeds = overrides.pop("num_seeds")
             overrides["policy_hidden"] = tuple(overrides["policy_hidden"])
             previous_s = float(previous.get("wall_time_s", 0.0))
-        for name in ("iterations", "max_minutes", "num_envs", "rollout_length", "eval_episodes",
-                     "eval_every", "chunk_size"):  # fmt: skip
+        for name in ("max_minutes", *RUN_SETTINGS[:6]):
             if getattr(args, name) is not None:  # 0 too: validate() says what is wrong
                 overrides[name] = getattr(args, name)
         trpo = {} if args.max_kl is None else dict(max_kl=args.max_kl)

@@ -244,3 +244,16 @@ def test_trpo_overrides_reach_the_run_config(tmp_path):
     assert {k: trpo[k] for k in want} == want
     record = json.loads((out / "expert.json").read_text())
     assert {k: record["train_config"]["trpo"][k] for k in want} == want
+
+
+def test_resume_refuses_settings_it_would_drop(tmp_path, capsys):
+    """``--resume`` continues a run with its own config.json: a TRPO or size override given
+    beside it would be dropped silently, so it is refused in one line naming the flags,
+    before the run folder is read."""
+    code = main(["train", "--env", "cartpole", "--resume", str(tmp_path / "run"),
+                 "--entropy-coef", "-0.03", "--max-kl", "0.02", "--out", str(tmp_path / "x")])  # fmt: skip
+    assert code != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "--max-kl, --entropy-coef cannot change them" in err and "--continue-from" in err
+    assert not (tmp_path / "x").exists()
