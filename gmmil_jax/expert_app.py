@@ -62,9 +62,11 @@ for _task in ("reacher", "halfcheetah", "hopper", "walker2d", "ant", "humanoid")
     EXPERT_SETTINGS[_task] = dict(iterations=5000, obs_norm="running", eval_every=4, keep_best=True)
 
 
-# `experts train` options that set the new run's TrainConfig (a --resume keeps its own).
-RUN_SETTINGS = ("iterations", "num_envs", "rollout_length", "eval_episodes", "eval_every",
-                "chunk_size", "max_kl", "entropy_coef", "keep_best")  # fmt: skip
+# `experts train` options that set the new run's TrainConfig (a --resume keeps its own):
+# the top-level fields copied as they are, then those mapped (trpo.*, keep_best).
+SIZE_SETTINGS = ("iterations", "num_envs", "rollout_length", "eval_episodes", "eval_every",
+                 "chunk_size")  # fmt: skip
+RUN_SETTINGS = (*SIZE_SETTINGS, "max_kl", "entropy_coef", "keep_best")
 
 
 def _stop_by(args: argparse.Namespace) -> float | None:
@@ -108,7 +110,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             args.num_seeds = overrides.pop("num_seeds")
             overrides["policy_hidden"] = tuple(overrides["policy_hidden"])
             previous_s = float(previous.get("wall_time_s", 0.0))
-        for name in ("max_minutes", *RUN_SETTINGS[:6]):
+        for name in ("max_minutes", *SIZE_SETTINGS):
             if getattr(args, name) is not None:  # 0 too: validate() says what is wrong
                 overrides[name] = getattr(args, name)
         trpo = {} if args.max_kl is None else dict(max_kl=args.max_kl)
