@@ -1,6 +1,8 @@
 """How a shipped expert's sampled return depends on its Gaussian's width (a diagnostic).
 
     python experiments/expert_width.py --env humanoid --scales 1 0.9 0.8 0.7 0.5
+    python experiments/expert_width.py --env humanoid --scales 1 --episodes 500 --seed 20000 \
+        --root runs/candidate     # a trained expert not yet shipped (runs/candidate/humanoid)
 
 Evaluates the shipped expert of a continuous task on the true reward with its actions
 sampled from N(mean(s), (c·σ)²) for each scale c (σ = exp(log_std), the policy's own
@@ -18,6 +20,7 @@ import argparse
 import math
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -50,11 +53,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=10_000, help="the record's fresh-evaluation seed")
     p.add_argument("--fall-below", type=float, default=6000.0, help="count episodes below this")
+    p.add_argument(
+        "--root", type=Path, default=None,
+        help="a folder of experts (<root>/<task>/expert.json) instead of the shipped ones, "
+        "e.g. a candidate from `experts train --out <root>/<task>` before it replaces the shipped",
+    )
     args = p.parse_args(argv)
     try:
         if envs.spec(args.env).discrete:
             raise ExpertError(f"'{args.env}' has discrete actions: its policy has no width")
-        expert = load_expert(args.env)
+        expert = load_expert(args.env, args.root)
         leaves = jax.tree_util.tree_leaves_with_path(expert.params)
         log_std = [x for k, x in leaves if _is_log_std(k)]
         record = expert.info["eval_return"]["mean"]

@@ -46,3 +46,22 @@ def test_scale_one_is_the_shipped_policy(capsys):
     expert = load_expert("reacher")
     returns = evaluate_act("reacher", expert.act_fn(False), 4, 3)
     assert line.startswith(f"σ × 1: {returns.mean():.1f} ± {returns.std():.1f} over 4 episodes")
+
+
+def test_root_evaluates_an_expert_outside_the_package(capsys, tmp_path):
+    """``--root`` loads ``<root>/<task>``: a copy of the shipped expert scores as the shipped;
+    a root without the task is a one-line error that names the folder."""
+    import shutil
+
+    from gmmil_jax.experts import expert_dir
+
+    shutil.copytree(expert_dir("reacher"), tmp_path / "reacher")
+    args = ["--env", "reacher", "--scales", "1", "--episodes", "3", "--seed", "5"]
+    assert width.main(args) == 0
+    shipped = capsys.readouterr().out.splitlines()[-1]
+    assert width.main(args + ["--root", str(tmp_path)]) == 0
+    copied = capsys.readouterr().out.splitlines()[-1]
+    assert copied.split(" (")[0] == shipped.split(" (")[0]
+    assert width.main(args + ["--root", str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "empty" in err and "Traceback" not in err
