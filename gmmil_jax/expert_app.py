@@ -1,4 +1,4 @@
-"""``python -m gmmil_jax.expert_app {train,demos,show}`` (also ``python -m
+"""``python -m gmmil_jax.expert_app {train,demos,show,keep}`` (also ``python -m
 gmmil_jax.experts …``): make and inspect experts. The app of the library
 ``gmmil_jax.experts``, kept outside it: training an expert runs the trainer's host loop
 (``gmmil_jax.loop``), which the library of shipped experts must not import.
@@ -8,7 +8,8 @@ train  TRPO on the true reward, several seeds vmapped; the best seed (by evaluat
 demos  stochastic rollouts of a saved expert, written as a demonstration dataset.
 show   the shipped experts and their returns.
 keep   after a continued stretch: the better-evaluated policy of two expert folders, and
-       the newer one's training state either way.
+       the newer one's training state either way; with --episodes both policies are
+       scored again on the same fresh episodes and that decides.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from gmmil_jax.experts import (
     expert_target,
     generate_demos,
     load_expert,
+    load_expert_folder,
     random_policy_return,
     save_expert,
     shipped,
@@ -340,6 +342,38 @@ def kept_record(old: dict, new: dict) -> dict:
     return record
 
 
+def rescored(old: Path, new: Path, episodes: int, seed: int) -> dict:
+    """Both experts' sampled policies on the true reward over the same ``episodes``
+    episodes (``evaluate_act`` with one ``seed``: the same initial states and the same
+    noise keys, so the per-episode difference ``d = r_new − r_old`` is paired):
+
+        {"episodes", "seed", "old": {folder, mean, std}, "new": {…},
+         "difference": {mean: d̄, se: std(d) / √episodes}}
+
+    Two records' own evaluations are not comparable this way (their seeds and episode
+    counts may differ): this is what ``keep --episodes`` decides by."""
+    if episodes <= 0:
+        raise ExpertError(f"--episodes must be positive, got {episodes}")
+    returns = {}
+    for folder in (old, new):
+        expert = load_expert_folder(folder)
+        returns[folder] = evaluate_act(expert.task, expert.act_fn(False), episodes, seed)
+    d = returns[new] - returns[old]
+
+    def summary(folder: Path) -> dict:
+        r = returns[folder]
+        return dict(folder=str(folder), mean=float(r.mean()), std=float(r.std()))
+
+    return dict(
+        episodes=episodes,
+        seed=seed,
+        sampling="stochastic",
+        old=summary(old),
+        new=summary(new),
+        difference=dict(mean=float(d.mean()), se=float(d.std() / np.sqrt(episodes))),
+    )
+
+
 def cmd_keep(args: argparse.Namespace) -> None:
     old, new = Path(args.old), Path(args.new)
     # renames first, removals last: a crash in between leaves both states on disk, under these
@@ -356,8 +390,23 @@ def cmd_keep(args: argparse.Namespace) -> None:
         raise ExpertError(f"{old} and {new} are experts of different tasks")
     if records[new].get("iterations", 0) < records[old].get("iterations", 0):
         raise ExpertError(f"{new} has trained fewer iterations than {old}: not its continuation")
-    ret = {f: records[f]["eval_return"]["mean"] for f in (old, new)}
+    comparison = None
+    if args.episodes is None:  # each record's own evaluation
+        ret = {f: records[f]["eval_return"]["mean"] for f in (old, new)}
+    else:
+        comparison = rescored(old, new, args.episodes, args.seed)
+        ret = {old: comparison["old"]["mean"], new: comparison["new"]["mean"]}
+        diff = comparison["difference"]
+        print(
+            f"on the same {args.episodes} episodes (seed {args.seed}): new {ret[new]:.1f} ± "
+            f"{comparison['new']['std']:.1f}, old {ret[old]:.1f} ± {comparison['old']['std']:.1f}; "
+            f"new − old {diff['mean']:.1f} ± {diff['se']:.1f} (SE, paired)"
+        )
     if ret[new] >= ret[old]:
+        if comparison is not None:
+            (new / "expert.json").write_text(
+                json.dumps(dict(records[new], kept_by=comparison), indent=2) + "\n"
+            )
         old.rename(aside)
         new.rename(old)
         shutil.rmtree(aside)
@@ -366,6 +415,8 @@ def cmd_keep(args: argparse.Namespace) -> None:
     (old / "train_state").rename(state_aside)
     (new / "train_state").rename(old / "train_state")
     record = kept_record(records[old], records[new])
+    if comparison is not None:
+        record["kept_by"] = comparison
     (old / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
     shutil.rmtree(state_aside)
     shutil.rmtree(new)
@@ -513,6 +564,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("old", help="expert folder a stretch continued from (replaced or updated)")
     p.add_argument("new", help="the continued stretch's expert folder (removed)")
+    p.add_argument(
+        "--episodes", type=int, default=None,
+        help="score both policies on these many fresh episodes from one --seed and keep the "
+        "better by that (default: compare the two records' own evaluations)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=20_000,
+        help="evaluation seed of --episodes (default 20000: not the records' 10000)",
+    )
     p.set_defaults(func=cmd_keep)
     p = sub.add_parser("show", help="list the shipped experts")
     p.add_argument("--json", default=None, help="also write their records to this file")

@@ -1,6 +1,7 @@
 """``python -m gmmil_jax.experts train``: a saved expert, and a later session continuing it."""
 
 import json
+import shutil
 
 import jax
 import numpy as np
@@ -231,6 +232,68 @@ def test_keep_names_what_an_interrupted_keep_left(tmp_path, capsys, left):
     err = capsys.readouterr().err
     assert "interrupted keep" in err and str(tmp_path / left) in err and "Traceback" not in err
     assert (old / "train_state" / "from").read_text() == "old" and new.is_dir()
+
+
+def test_keep_with_episodes_decides_by_scoring_both_on_the_same_episodes(tmp_path, capsys):
+    """``keep --episodes N --seed S`` scores both policies on the same N episodes
+    (``evaluate_act``) and keeps the better by that, not by the records: here the
+    continuation's record claims 1e9 while its policy is an untrained network."""
+    from gmmil_jax.experts import evaluate_act, expert_dir, load_expert_folder, save_expert
+
+    old, new = tmp_path / "cartpole", tmp_path / "cartpole.new"
+    shutil.copytree(expert_dir("cartpole"), old)
+    (old / "train_state").mkdir()
+    before = json.loads((old / "expert.json").read_text())
+    expert = load_expert_folder(old)
+    claim = dict(before, iterations=1, eval_return=dict(before["eval_return"], mean=1e9))
+    untrained = expert.policy.init(jax.random.PRNGKey(1))
+    save_expert(new, "cartpole", tuple(before["policy_hidden"]), untrained, expert.obs_stats, claim)
+    (new / "train_state").mkdir()
+    (new / "train_state" / "from").write_text("new")
+    assert main(["keep", str(old), str(new), "--episodes", "0"]) == 2
+    assert "--episodes must be positive" in capsys.readouterr().err and new.is_dir()
+
+    want = {f: evaluate_act("cartpole", load_expert_folder(f).act_fn(False), 8, 5) for f in (old, new)}
+    assert main(["keep", str(old), str(new), "--episodes", "8", "--seed", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "on the same 8 episodes (seed 5)" in out and "old policy kept" in out
+    assert not new.exists() and (old / "train_state" / "from").read_text() == "new"
+    jax.tree.map(np.testing.assert_array_equal, load_expert_folder(old).params, expert.params)
+    record = json.loads((old / "expert.json").read_text())
+    assert record["eval_return"] == before["eval_return"] and record["iterations"] == 1
+    kept_by = record["kept_by"]
+    assert (kept_by["episodes"], kept_by["seed"]) == (8, 5)
+    assert kept_by["old"]["mean"] == pytest.approx(want[old].mean())
+    assert kept_by["new"]["mean"] == pytest.approx(want[new].mean())
+    d = want[new] - want[old]
+    assert kept_by["difference"]["mean"] == pytest.approx(d.mean())
+    assert kept_by["difference"]["se"] == pytest.approx(d.std() / np.sqrt(8))
+    # a continuation with the same policy scores the same on the same episodes: it is kept
+    save_expert(new, "cartpole", tuple(before["policy_hidden"]), expert.params, expert.obs_stats,
+                dict(claim, iterations=2))  # fmt: skip
+    (new / "train_state").mkdir()
+    assert main(["keep", str(old), str(new), "--episodes", "8", "--seed", "5"]) == 0
+    assert "kept new expert" in capsys.readouterr().out and not new.exists()
+    record = json.loads((old / "expert.json").read_text())
+    assert record["iterations"] == 2 and record["kept_by"]["difference"] == dict(mean=0.0, se=0.0)
+    assert record["kept_by"]["new"]["mean"] == pytest.approx(want[old].mean())
+
+
+def test_an_expert_folder_loads_whatever_its_name(tmp_path):
+    from gmmil_jax.experts import ExpertError, expert_dir, load_expert, load_expert_folder
+
+    folder = tmp_path / "candidate"
+    shutil.copytree(expert_dir("cartpole"), folder)
+    got, shipped = load_expert_folder(folder), load_expert("cartpole")
+    assert got.task == "cartpole"
+    jax.tree.map(np.testing.assert_array_equal, got.params, shipped.params)
+    record = json.loads((folder / "expert.json").read_text())
+    (folder / "expert.json").write_text(json.dumps(dict(record, task="pong")))
+    with pytest.raises(ExpertError, match="names no known task"):
+        load_expert_folder(folder)
+    (folder / "expert.json").write_text("{")
+    with pytest.raises(ExpertError, match="no readable expert.json"):
+        load_expert_folder(folder)
 
 
 def test_trpo_overrides_reach_the_run_config(tmp_path):

@@ -130,24 +130,36 @@ def save_expert(
 
 def load_expert(task: str, root: Path | None = None) -> Expert:
     """The expert of ``task`` (shipped, or under ``root``)."""
-    spec = envs.spec(task)
     folder = expert_dir(task, root)
-    record_file = folder / "expert.json"
-    if not record_file.is_file():
+    if not (folder / "expert.json").is_file():
         raise ExpertError(
             f"no expert for '{task}' in {folder}; train one with "
             f"`python -m gmmil_jax.experts train --env {task}`"
         )
-    info = json.loads(record_file.read_text())
+    return load_expert_folder(folder, task)
+
+
+def load_expert_folder(folder: Path, task: str | None = None) -> Expert:
+    """The expert saved in ``folder`` (its ``expert.json`` and ``policy/``), whatever the
+    folder's name: of ``task``, or of the task its record names (a candidate such as
+    ``runs/humanoid.new`` before ``experts keep``)."""
+    try:
+        info = json.loads((Path(folder) / "expert.json").read_text())
+    except (OSError, ValueError) as err:
+        raise ExpertError(f"{folder}: no readable expert.json ({err})") from None
+    task = task or info.get("task")
+    if task not in envs.names():
+        raise ExpertError(f"{folder}/expert.json names no known task (task: {task!r})")
+    spec = envs.spec(task)
     policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete, tuple(info["policy_hidden"]))
     target = {
         "params": policy.init(jax.random.PRNGKey(0)),
         "obs_stats": ObsStats.identity(spec.obs_dim),
     }
     try:
-        _, restored = checkpoints.restore(folder / "policy", target)
+        _, restored = checkpoints.restore(Path(folder) / "policy", target)
     except checkpoints.CheckpointError as err:
-        raise ExpertError(f"expert of '{task}' is unreadable: {err}") from None
+        raise ExpertError(f"expert of '{task}' in {folder} is unreadable: {err}") from None
     return Expert(task, policy, restored["params"], restored["obs_stats"], info)
 
 
