@@ -7,7 +7,9 @@
 # train_state/) continues from it (--continue-from); the earlier wall time is added.
 # Usage: bash benchmarks/cpu_experts.sh "hopper:28 halfcheetah:22 reacher:6"   (task:minutes)
 # Env: EXPERT_SEEDS (default 1), RUN_DIR (default runs), OUT_ROOT (default gmmil_jax/experts),
-#      EXPERT_ARGS (more `experts train` options, e.g. "--rollout-length 100")
+#      EXPERT_ARGS (more `experts train` options, e.g. "--rollout-length 100"),
+#      KEEP_EPISODES (score old and new on these many episodes of one seed before keeping;
+#      default: compare their records' own evaluations)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export JAX_PLATFORMS=cpu
@@ -23,7 +25,8 @@ for item in $1; do
     # the continued expert's policy only if it evaluated at least as well; its training
     # state either way (the next --continue-from starts where this stretch stopped)
     if [ -d "$OUT_ROOT/$task/train_state" ]; then
-      python -m gmmil_jax.experts keep "$OUT_ROOT/$task" "$OUT_ROOT/$task.new"
+      python -m gmmil_jax.experts keep "$OUT_ROOT/$task" "$OUT_ROOT/$task.new" \
+        ${KEEP_EPISODES:+--episodes "$KEEP_EPISODES"}
     else
       rm -rf "$OUT_ROOT/$task" && mv "$OUT_ROOT/$task.new" "$OUT_ROOT/$task"
     fi
