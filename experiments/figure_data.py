@@ -218,6 +218,14 @@ def training_length(name: str, config: dict[str, Any]) -> float:
     return float(config["iterations"])
 
 
+def trained_length(name: str, entry: dict[str, Any]) -> float:
+    """``training_length`` of the entry's config, or, for an entry cut by ``--max-minutes``
+    (``complete: false``), the iterations it did (``iterations_done``)."""
+    if not entry.get("complete", True) and _is_number(entry.get("iterations_done")):
+        return float(entry["iterations_done"])
+    return training_length(name, entry["config"])
+
+
 RUN_KEYS = frozenset(
     ("num_seeds", "num_trajs", "seed", "max_minutes", "chunk_size", "run_dir", "name")
 )
@@ -284,11 +292,11 @@ def select_entries(
             expert=float(result["expert_return"]),
             random=float(result["random_return"]),
             num_seeds=len({run["seed"] for run in entry["runs"]}),
-            length=training_length(name, entry["config"]),
+            length=trained_length(name, entry),
             rank=(
                 bool(entry.get("complete", True)),
                 "table_deterministic" in entry,
-                training_length(name, entry["config"]),
+                trained_length(name, entry),
                 len(entry["runs"]),
                 order,
             ),

@@ -161,7 +161,8 @@ def reference_lines(ax: plt.Axes) -> None:
 def length_label(name: str, chosen: dict[str, Any]) -> str:
     if name == "bc":
         return f"{chosen['length']:.0f} steps × {chosen['num_seeds']} seeds"
-    return f"{chosen['length']:.0f} it. × {chosen['num_seeds']} seeds"
+    cut = "" if chosen["entry"].get("complete", True) else ", cut by --max-minutes"
+    return f"{chosen['length']:.0f} it. × {chosen['num_seeds']} seeds{cut}"
 
 
 def label_of(name: str) -> str:

@@ -143,6 +143,18 @@ def test_bc_length_is_its_gradient_steps():
     assert figures.training_length("gail", dict(iterations=100, bc=dict(steps=5000))) == 100
 
 
+def test_a_cut_entry_is_drawn_at_the_iterations_it_did_and_says_so(tmp_path):
+    """A sweep stopped by --max-minutes (complete: false) asked for 50 iterations and did
+    40: its panel's note names the 40 and the cut, not the 50 asked for."""
+    result = sweep_result("ant", dict(gmmil=(50, 0.0)))
+    result["algorithms"]["gmmil"].update(complete=False, iterations_done=40)
+    path = write(tmp_path / "ant.json", result)
+    chosen = figures.select_entries([(path, figures.load_sweep(path))])["ant"]
+    assert chosen["gmmil"]["length"] == 40
+    note = figures.sources_note(chosen, ["gmmil"])
+    assert "40 it." in note and "cut by --max-minutes" in note and "50 it." not in note
+
+
 def test_folders_give_their_task_files_in_task_order(tmp_path):
     for task in ("mountaincar", "cartpole"):
         write(tmp_path / "r" / f"{task}.json", sweep_result(task, dict(gmmil=(10, 0.0))))
