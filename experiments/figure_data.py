@@ -286,17 +286,18 @@ def select_entries(
     chosen: dict[str, dict[str, dict[str, Any]]] = {}
 
     def candidate(entry, name, path, result, order):
+        length = trained_length(name, entry)
         return dict(
             entry=entry,
             path=path,
             expert=float(result["expert_return"]),
             random=float(result["random_return"]),
             num_seeds=len({run["seed"] for run in entry["runs"]}),
-            length=trained_length(name, entry),
+            length=length,
             rank=(
                 bool(entry.get("complete", True)),
                 "table_deterministic" in entry,
-                trained_length(name, entry),
+                length,
                 len(entry["runs"]),
                 order,
             ),
