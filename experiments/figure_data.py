@@ -277,8 +277,9 @@ def select_entries(
     cut by ``--max-minutes``), then scored on the policy's mode (``table_deterministic``,
     results since issue 15: the released pipeline's evaluation, BC's released schedule),
     then has the longest ``trained_length`` (what a cut entry did, not what it asked for),
-    then the most runs, then comes last; except that files of one experiment at disjoint dataset sizes (``merge_entries``; the same
-    length, expert and random returns) are joined into one entry, ranked by its runs.
+    then the most runs, then comes last; except that files of one experiment at disjoint
+    dataset sizes (``merge_entries``; the same length, expert and random returns) are joined
+    into one entry, ranked by its runs.
     ``chosen`` holds ``entry`` (the algorithm's object), ``path`` (a list of paths where
     joined), ``expert``, ``random``, ``num_seeds`` and ``length``. Tasks are in
     ``TASK_ORDER``, algorithms in file order; a task whose files have no algorithm yet maps
