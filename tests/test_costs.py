@@ -34,7 +34,8 @@ import pytest
 from gmmil_jax import envs, kernels
 from gmmil_jax.config import GAILConfig, GMMILConfig, LinearConfig, preset
 from gmmil_jax.costs.gail import make_gail
-from gmmil_jax.costs.gmmil import make_gmmil
+from gmmil_jax.costs.features import shift_offset, sign_shift
+from gmmil_jax.costs.gmmil import make_gmmil, witness
 from gmmil_jax.costs.linear import linear_features, make_linear
 from gmmil_jax.data import ExpertData
 from gmmil_jax.experts import expert_data_for
@@ -228,6 +229,32 @@ def test_gmmil_reward_sign_follows_how_the_task_ends(gmmil):
     scale = np.abs(cost).max()
     assert abs(r.max()) <= eps * scale  # ends on success: −c − max(−c) ≤ 0
     np.testing.assert_allclose(r.reshape(-1), cost.min() - cost, atol=RTOL * scale)
+
+
+def test_gmmil_witness_at_other_pairs_matches_numpy_and_the_reward_at_the_batch(gmmil):
+    """``witness`` (the probe's): c at pairs outside the batch against the NumPy witness of
+    the same batch, and at the batch itself the reward TRPO gets, shift included."""
+    r, metrics, cost, mmd2, state, x, y = _gmmil_case(gmmil, "cartpole", CARTPOLE)
+    z = np.random.default_rng(11).normal(size=(37, x.shape[1]))
+    c_z, c_x, got_mmd2 = jax.jit(witness)(
+        state, jnp.asarray(x, jnp.float32), jnp.asarray(z, jnp.float32)
+    )
+    bw = np.asarray(state.bandwidths, np.float64)
+    f_z = np_kernel(z, x, bw).mean(1) - np_kernel(z, y, bw).mean(1)
+    assert rel_err(c_z, f_z / np.sqrt(mmd2)) <= RTOL
+    assert rel_err(c_x, cost) <= RTOL
+    assert rel_err(got_mmd2, mmd2) <= RTOL
+    shifted = -np.asarray(c_x) + np.asarray(shift_offset(-c_x, CARTPOLE.ends_on))
+    np.testing.assert_allclose(shifted, r.reshape(-1), atol=RTOL * np.abs(cost).max())
+
+
+def test_shift_offset_is_what_sign_shift_adds():
+    r = jnp.asarray([-2.0, 0.5, 3.0])
+    assert float(shift_offset(r, "failure")) == 2.0  # the batch minimum goes to 0
+    assert float(shift_offset(r, "success")) == -3.0  # the batch maximum goes to 0
+    assert float(shift_offset(r, "never")) == 0.0
+    for ends_on in ("failure", "success", "never"):
+        np.testing.assert_allclose(sign_shift(r, ends_on), r + shift_offset(r, ends_on))
 
 
 def test_gmmil_mmd2_metric_is_biased_mmd2_of_standardised_features(gmmil):

@@ -131,3 +131,38 @@ def test_commit_state_follows_changes_to_code_paths(tmp_path):
     git("commit", "-q", "-am", "two")
     (tmp_path / "gmmil_jax" / "new.py").write_text("")  # an untracked module counts too
     assert runs.commit_state(tmp_path) == "dirty"
+
+
+def test_the_witness_probe_reads_a_sweeps_checkpoint(tmp_path, monkeypatch):
+    """experiments/witness_probe.py on a cut cartpole sweep: it restores the checkpoint the
+    sweep stopped at, and over the whole batch the expert's pairs are paid exactly MMD more
+    than the policy's own (E_x c(x) − E_y c(y) = MMD²/MMD), whatever the shift."""
+    probe = load_script("experiments/witness_probe.py")
+    ckpt = tmp_path / "ckpt"
+    _run(monkeypatch, tmp_path / "cut", "--checkpoint-dir", str(ckpt), "--max-minutes", "1e-4")
+    argv = ["--sweep", str(tmp_path / "cut" / "cartpole.json"), "--checkpoint-dir", str(ckpt),
+            "--run", "1", "--probe-pairs", str(8 * 25), "--groups", "x:0:2", "angle:2:4",
+            "--out", str(tmp_path / "probe.json")]  # fmt: skip
+    report = probe.main(argv)
+    assert report["iteration"] == 2 and report["run"] == {"num_trajs": 4, "seed": 0}
+    rewards = {row["actions"]: row["reward"] for row in report["rewards"]}
+    assert set(rewards) == {"sampled", "expert's pairs"}  # discrete: no scaled modes
+    gap = rewards["expert's pairs"] - rewards["sampled"]
+    assert abs(gap - np.sqrt(report["mmd2"])) <= 1e-4 * max(1.0, gap)
+    assert set(report["distance_policy_expert"]) == {"x", "angle", "action"}
+    assert json.loads((tmp_path / "probe.json").read_text())["mmd2"] == report["mmd2"]
+    with pytest.raises(SystemExit, match="name:start:stop"):
+        probe.main([*argv[:4], "--groups", "x:0"])
+    with pytest.raises(SystemExit, match="no 'gail' entry"):
+        probe.main([*argv[:4], "--algo", "gail"])
+
+
+def test_group_distances_match_brute_force():
+    probe = load_script("experiments/witness_probe.py")
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(13, 6)), rng.normal(size=(9, 6))
+    groups = {"a": slice(0, 2), "b": slice(2, 6)}
+    got = probe.group_distances(x, y, groups)
+    for name, cols in groups.items():
+        ref = np.mean(np.sum((x[:, None, cols] - y[None, :, cols]) ** 2, -1))
+        np.testing.assert_allclose(got[name], ref, rtol=1e-10)

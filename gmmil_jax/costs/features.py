@@ -35,6 +35,17 @@ def weighted_stats(x: jax.Array, weights: jax.Array, min_std: float = 1e-3) -> O
     return ObsStats(mean, jnp.where(std < min_std, 1.0, std))
 
 
+def shift_offset(reward: jax.Array, ends_on: str) -> jax.Array:
+    """The constant ``sign_shift`` adds to a batch's rewards ``[...]``: −min r on tasks that
+    end on failure, −max r on tasks that end on success, 0 on tasks that never end early.
+    (Also the offset at which pairs outside the batch would be paid, e.g. a probe's.)"""
+    if ends_on == "failure":
+        return -jnp.min(reward)
+    if ends_on == "success":
+        return -jnp.max(reward)
+    return jnp.zeros((), reward.dtype)
+
+
 def sign_shift(reward: jax.Array, ends_on: str) -> jax.Array:
     """Shift a learned reward by its batch extreme so that ending an episode early is not
     attractive where the expert would not end it (hyperparameters.md, tasks.md):
@@ -42,10 +53,11 @@ def sign_shift(reward: jax.Array, ends_on: str) -> jax.Array:
     ≥ 0 on tasks that end on failure (r − min r), ≤ 0 on tasks that end on success
     (r − max r), unchanged on tasks that never end early.
     """
+    shifted = reward + shift_offset(reward, ends_on)
     # The clamp makes the sign exact: XLA may recompute r for the min and the
     # subtraction with an ulp of difference.
     if ends_on == "failure":
-        return jnp.maximum(reward - jnp.min(reward), 0.0)
+        return jnp.maximum(shifted, 0.0)
     if ends_on == "success":
-        return jnp.minimum(reward - jnp.max(reward), 0.0)
+        return jnp.minimum(shifted, 0.0)
     return reward

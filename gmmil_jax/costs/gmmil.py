@@ -52,6 +52,49 @@ class GMMILState:
     key: jax.Array
 
 
+def _mmd2(state: GMMILState, w: jax.Array, sx: jax.Array, sy: jax.Array) -> jax.Array:
+    """Biased MMD² from the policy's kernel sums at its own pairs: ``sx [N]`` over the
+    policy (weights ``w [N]``), ``sy [N]`` over the expert."""
+    m = jnp.sum(state.expert_w)
+    n = float(w.shape[0])  # n² of a MuJoCo batch (50,000²) overflows a Python int cast to int32
+    return jnp.dot(w, sx) / n**2 + state.sum_yy / m**2 - 2.0 * jnp.dot(w, sy) / (n * m)
+
+
+def _normalised_witness(state, n: int, sz_x, sz_y, mmd2) -> jax.Array:
+    """c(z) = (1/N Σ_i w_i k(x_i, z) − 1/M Σ_j k(y_j, z)) / MMD from the kernel sums at z."""
+    m = jnp.sum(state.expert_w)
+    return (sz_x / float(n) - sz_y / m) / jnp.sqrt(jnp.maximum(mmd2, 1e-12))
+
+
+def witness(
+    state: GMMILState,
+    x: jax.Array,
+    z: jax.Array,
+    weights: jax.Array | None = None,
+    block_size: int = kernels.DEFAULT_BLOCK,
+    precision="highest",
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The normalised witness of a policy batch, at pairs inside or outside it.
+
+    ``x [N, D]``: the batch's standardised features (``weights [N]``, ones by default);
+    ``z [L, D]``: where to evaluate it. Returns ``(c(z) [L], c(x) [N], MMD²)`` with c as in
+    the module docstring; the reward TRPO sees at z is ``−c(z) + shift_offset(−c(x))``
+    (features.py). For probing a trained cost (experiments/witness_probe.py); the training
+    reward computes c(x) alone, with the symmetric policy sums.
+    """
+    w = jnp.ones(x.shape[0], x.dtype) if weights is None else weights
+    kw = dict(block_size=block_size, precision=precision)
+
+    def sums(points):
+        sx = kernels.kernel_sums(points, x, state.bandwidths, w, **kw)
+        return sx, kernels.kernel_sums(points, state.expert_x, state.bandwidths, state.expert_w, **kw)
+
+    sx, sy = sums(x)
+    mmd2 = _mmd2(state, w, sx, sy)
+    n = x.shape[0]
+    return _normalised_witness(state, n, *sums(z), mmd2), _normalised_witness(state, n, sx, sy, mmd2), mmd2
+
+
 def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
     """The GMMIL cost learner (see the module docstring)."""
     kw = dict(block_size=config.block_size, precision=config.precision)
@@ -94,10 +137,8 @@ def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
             sx, sy = kernels.embedding_sums(
                 x, x, state.expert_x, state.bandwidths, w, state.expert_w, mesh=mesh, **kw
             )
-        m = jnp.sum(state.expert_w)
-        nf = float(n)  # n² of a MuJoCo batch (50,000²) overflows a Python int cast to int32
-        mmd2 = jnp.dot(w, sx) / nf**2 + state.sum_yy / m**2 - 2.0 * jnp.dot(w, sy) / (nf * m)
-        cost = (sx / nf - sy / m) / jnp.sqrt(jnp.maximum(mmd2, 1e-12))
+        mmd2 = _mmd2(state, w, sx, sy)
+        cost = _normalised_witness(state, n, sx, sy, mmd2)
         r = sign_shift(-cost, spec.ends_on).reshape(batch.reward.shape)
         return r, dict(mmd2=mmd2, sigma1=state.bandwidths[0], sigma2=state.bandwidths[1])
 
