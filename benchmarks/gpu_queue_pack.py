@@ -2,7 +2,7 @@
 
 Each group of finished pieces under ``<root>/work`` goes into ``<out>/<group>.tar.gz``
 (at most ``MAX_FILE`` each: what one file back from ``$OUT`` may weigh; checkpoints that
-do not fit stay behind), beside ``queue.log`` and ``queue.json``.
+do not fit stay behind, all but their curves.json), beside ``queue.log`` and ``queue.json``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def pack(root: Path, out: Path) -> list[str]:
             return False  # training in progress
         if path.name == "demos.npz" and path.stat().st_size > DEMOS_KEPT:
             return False
-        return not (no_ckpt and len(rel) > 1 and rel[1] == "ckpt")
+        # without the checkpoints, their curves still go (a few kB: the record of a stopped run)
+        return not (no_ckpt and len(rel) > 1 and rel[1] == "ckpt" and path.name != "curves.json")
 
     for group in GROUPS:
         if not (work / group).is_dir():

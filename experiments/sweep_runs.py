@@ -168,11 +168,15 @@ def fold_keys(keys, value: int):
 
 
 def wall_budget(algo: str, max_minutes: float | None) -> list[Deadline]:
-    """``--max-minutes``: the wall time of this call's chunks, evaluations included."""
+    """``--max-minutes``: the wall time of this call's chunks, evaluations included. A
+    chunk starts only if it should end inside it (judged by the slowest chunk so far), so
+    that a caller that kills the sweep at its budget still finds the chunks' results
+    written (the accelerator queue's hopper sweep was killed mid-chunk before, its results
+    lost with it)."""
     if max_minutes is None:
         return []
     message = f"  {algo:<9} stopped at iteration {{iteration}} (--max-minutes); rerun to continue"
-    return [Deadline(60 * max_minutes, "loop", message=message)]
+    return [Deadline(60 * max_minutes, "loop", ahead=True, message=message)]
 
 
 def sweep_trpo(

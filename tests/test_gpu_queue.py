@@ -214,3 +214,38 @@ def test_prepare_refuses_a_wheel_folder_without_a_wheel_the_queue_imports(tmp_pa
     assert out.returncode == 1, out.stdout + out.stderr
     assert "no mujoco-mjx wheel in .whl/: run 'bash benchmarks/gpu_queue.sh wheels' first" in out.stderr
     assert not (tmp_path / "gpu" / "src.tar.gz").exists()
+
+
+def test_pack_leaves_a_too_large_checkpoint_behind_but_not_its_curves(tmp_path, monkeypatch):
+    """A sweep's checkpoint over the file limit stays on the device; its curves.json (the
+    record of where the stopped runs were) and the sweep's own files still come back."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import gpu_queue_pack
+
+    monkeypatch.setattr(gpu_queue_pack, "MAX_FILE", 4096)
+    sweep = tmp_path / "root" / "work" / "sweep"
+    (sweep / "ckpt" / "sweep-hopper" / "hopper-gmmil" / "state" / "50").mkdir(parents=True)
+    (sweep / "ckpt" / "sweep-hopper" / "hopper-gmmil" / "state" / "50" / "blob").write_bytes(
+        os.urandom(3 * 4096)  # incompressible: over the limit however packed
+    )
+    (sweep / "ckpt" / "sweep-hopper" / "hopper-gmmil" / "curves.json").write_text("{}")
+    (sweep / "sweep-hopper").mkdir()
+    (sweep / "sweep-hopper" / "hopper.json").write_text("{}")
+    notes = gpu_queue_pack.pack(tmp_path / "root", tmp_path / "out")
+    assert any("checkpoints left out" in n for n in notes)
+    names = _members(tmp_path / "out" / "sweep.tar.gz")
+    assert "sweep/ckpt/sweep-hopper/hopper-gmmil/curves.json" in names
+    assert "sweep/sweep-hopper/hopper.json" in names
+    assert not any(n.endswith("/blob") for n in names)
+
+
+def test_a_sweeps_wall_budget_starts_only_chunks_that_fit():
+    """sweep.py --max-minutes: after a chunk, the next one starts only if the slowest chunk
+    so far would still end inside the budget (the queue kills a sweep at its budget)."""
+    sys.path.insert(0, str(REPO / "experiments"))
+    from sweep_runs import wall_budget
+
+    (deadline,) = wall_budget("gmmil", 1.0)  # 60 s
+    assert not deadline.passed({"loop": 30.0}, slowest=20.0)  # 30 + 20 ≤ 60: one more
+    assert deadline.passed({"loop": 30.0}, slowest=40.0)  # it would end at 70 s: stop here
+    assert wall_budget("gmmil", None) == []
