@@ -236,7 +236,7 @@ class Queue:
     def bench(self) -> None:
         for name, cap, argv in self.p["bench"]:
             item = f"bench:{name}"
-            if "bench_steps" in self.p and name not in self.p["bench_steps"]:
+            if not selected(name, self.p.get("bench_steps")):
                 continue
             if self.done_marker("bench", name).exists():
                 self.log(f"{item}: done in an earlier hold, skipped")
@@ -252,6 +252,7 @@ class Queue:
             self.record(item, "done" if rc == 0 else f"rc {rc}", t)
         # Issue 19.4: each item's device minutes from what was measured (a CPU script).
         files = sorted(map(str, self.work.glob("bench/env-throughput-*.json")))
+        files += sorted(map(str, self.work.glob("bench/env/*/env-throughput-*.json")))
         files += sorted(map(str, self.work.glob("bench/witness-*.json")))
         both = any("env-throughput" in f for f in files) and any("witness" in f for f in files)
         if both and not self.done_marker("bench", "budget").exists():
@@ -406,6 +407,12 @@ class Queue:
 
     def step_headline(self) -> None:
         self.headline()
+
+
+def selected(name: str, steps: list[str] | None) -> bool:
+    """Whether ``QUEUE_BENCH``'s ``steps`` (None: all) name the bench item ``name``, itself
+    or its family: ``env-throughput`` takes ``env-throughput.hopper`` and the other tasks."""
+    return steps is None or name in steps or name.split(".")[0] in steps
 
 
 STEPS = ("experts", "bench", "sweep", "fig2", "fig4", "peer", "headline", "classic")

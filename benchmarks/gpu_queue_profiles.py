@@ -34,22 +34,24 @@ def profile(name: str, work: Path) -> dict:
             demos=lambda task: 240 if task == "humanoid" else 25,
             mem=lambda task: "0.3" if task == "humanoid" else "0.12",
             targets=TARGETS,
+            # One item per task (name "<family>.<task>", QUEUE_BENCH takes either): hopper's 8
+            # env scans alone compiled in 104 s on an H200, and six tasks in one 240-second
+            # item were cut with nothing written (session 23).
             bench=[
-                ("env-throughput", 240, ["benchmarks/env_throughput.py", "--env", *MUJOCO,
-                 "--num-envs", "1000", "8000", "--length", "50", "--physics", "faithful",
-                 "fast", "--out", str(bench)]),
+                *((f"env-throughput.{task}", 200, ["benchmarks/env_throughput.py", "--env", task,
+                   "--num-envs", "1000", "8000", "--length", "50", "--physics", "faithful",
+                   "fast", "--out", str(bench / "env" / task)]) for task in MUJOCO),
                 ("witness", 120, ["benchmarks/witness.py", "--m", "12000", "--block", "2048",
                  "4096", "8192", "--rff-features", "1024", "--out", str(bench)]),
                 ("witness-d14", 60, ["benchmarks/witness.py", "--m", "1250", "--d", "14",
                  "--block", "2048", "8192", "--rff-features", "1024", "--out",
                  str(bench / "d14")]),
-                ("throughput", 150, ["benchmarks/throughput.py", "--env", "hopper", "humanoid",
-                 "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "5",
-                 "--out", str(bench)]),
-                ("profile-gmmil", 150, ["benchmarks/profile_iteration.py", "--env", "hopper",
-                 "humanoid", "--algo", "gmmil", "--out", str(bench)]),
-                ("profile-gail", 150, ["benchmarks/profile_iteration.py", "--env", "hopper",
-                 "humanoid", "--algo", "gail", "--out", str(bench)]),
+                *((f"throughput.{task}", 240, ["benchmarks/throughput.py", "--env", task,
+                   "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "5",
+                   "--out", str(bench / "trainer" / task)]) for task in ("hopper", "humanoid")),
+                *((f"profile-{algo}.{task}", 200, ["benchmarks/profile_iteration.py", "--env",
+                   task, "--algo", algo, "--out", str(bench / f"profile-{algo}" / task)])
+                  for algo in ("gmmil", "gail") for task in ("hopper", "humanoid")),
             ],  # fmt: skip
             bench_steps=os.environ.get(
                 "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "

@@ -249,3 +249,14 @@ def test_a_sweeps_wall_budget_starts_only_chunks_that_fit():
     assert not deadline.passed({"loop": 30.0}, slowest=20.0)  # 30 + 20 ≤ 60: one more
     assert deadline.passed({"loop": 30.0}, slowest=40.0)  # it would end at 70 s: stop here
     assert wall_budget("gmmil", None) == []
+
+
+def test_a_bench_family_selects_its_per_task_items():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from gpu_queue import selected
+
+    assert selected("env-throughput.ant", ["env-throughput", "witness"])
+    assert selected("env-throughput.ant", ["env-throughput.ant"])
+    assert not selected("env-throughput.ant", ["env-throughput.hopper", "witness"])
+    assert not selected("witness-d14", ["witness"])  # a sibling item, not a family member
+    assert selected("witness-d14", None)
