@@ -22,6 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+# This checkout's package first: run from a second worktree, an editable install elsewhere
+# would otherwise run (and record the commit of) the other checkout's gmmil_jax.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # its siblings, also when loaded by path
 from sweep_runs import (  # noqa: E402, F401 (plateaued, SweepBook: reached as sweep.* too)
     SweepBook,
