@@ -59,7 +59,10 @@ def profile(name: str, work: Path) -> dict:
             sweep_tasks=os.environ.get(
                 "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
             ).split(),
-            sweep_args=["--seeds", "3", "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split()],
+            # light checkpoints: a 12-run MuJoCo sweep's full one (19 MiB packed, mostly the
+            # environments) cannot come back, so a sweep cut at a hold's end restarted from 0
+            sweep_args=["--seeds", "3", "--light-checkpoints",
+                        "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split()],  # fmt: skip
             classic=(
                 os.environ.get("QUEUE_CLASSIC", "cartpole acrobot mountaincar").split(),
                 ["--seeds", "7", "--algos",
@@ -101,7 +104,7 @@ def profile(name: str, work: Path) -> dict:
             bench_steps=bench_steps.split(),
             sweep_tasks=["cartpole"],
             sweep_args=["--seeds", "1", "--sizes", "1", "--iterations", "2", "--chunk-size",
-                        "1", *small, "--algos", *algos],  # fmt: skip
+                        "1", "--light-checkpoints", *small, "--algos", *algos],  # fmt: skip
             classic=(["cartpole"], ["--seeds", "1", "--sizes", "1", "--iterations", "2",
                                     "--chunk-size", "1", *small, "--algos", "fem"]),
             fig2=None,

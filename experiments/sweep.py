@@ -87,6 +87,13 @@ def main() -> None:
         "--checkpoint-dir", default=None, help="save state after every chunk; resume from it"
     )
     p.add_argument(
+        "--light-checkpoints",
+        action="store_true",
+        help="leave the environments' state out of the checkpoints (MuJoCo's is ~97%% of "
+        "them); a resume then starts fresh episodes, so it no longer repeats an "
+        "uninterrupted run exactly",
+    )
+    p.add_argument(
         "--max-minutes",
         type=float,
         default=None,
@@ -185,7 +192,9 @@ def main() -> None:
                 Path(args.checkpoint_dir) / f"{args.task}-{name}" if args.checkpoint_dir else None
             )
             plateau = (int(args.plateau[0]), args.plateau[1]) if args.plateau else None
-            res = sweep_trpo(config, expert, runs, print, norm, ckpt, budget, plateau)
+            res = sweep_trpo(
+                config, expert, runs, print, norm, ckpt, budget, plateau, args.light_checkpoints
+            )
         final = res["final_returns"].mean(axis=1)
         normalized = norm(final)
         final_det = res["final_returns_deterministic"].mean(axis=1)

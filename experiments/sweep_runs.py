@@ -9,6 +9,7 @@ fits them in one vmapped BC program. ``experiments/sweep.py`` is the command lin
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -67,10 +68,13 @@ class SweepBook:
     ``eval_return_deterministic`` ``[R]`` an evaluation, ``eval_iteration`` its iteration.
     """
 
-    def __init__(self, algo, iterations, log, norm, checkpoint_dir=None, plateau=None):
+    def __init__(
+        self, algo, iterations, log, norm, checkpoint_dir=None, plateau=None, light=False
+    ):
         self.algo, self.iterations, self.log = algo, iterations, log
         self.norm, self.plateau = norm, plateau
         self.dir = Path(checkpoint_dir) if checkpoint_dir else None
+        self.light = light  # checkpoints without the environments' state (light_part)
         names = (
             "train_return",
             "mmd2",
@@ -87,9 +91,13 @@ class SweepBook:
         or ``(0, state)`` where there are none."""
         if not self.dir or checkpoints.latest_step(self.dir / "state") is None:
             return 0, state
-        start, state = checkpoints.restore(self.dir / "state", state)
-        state = trainer.place(state)
         saved = json.loads((self.dir / "curves.json").read_text())
+        if saved.get("light"):  # the environments start afresh, from the initial state's
+            start, part = checkpoints.restore(self.dir / "state", light_part(state))
+            state = state.replace(**part)
+        else:
+            start, state = checkpoints.restore(self.dir / "state", state)
+        state = trainer.place(state)
         curves = {
             k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
             for k, v in saved["curves"].items()
@@ -100,7 +108,8 @@ class SweepBook:
         nan = np.full(num_runs, np.nan)
         curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
         self.curves, self.run_s_before = curves, saved["run_s"]
-        self.log(f"  {self.algo:<9} resumed at iteration {start} from {self.dir}")
+        fresh = " (light checkpoint: fresh episodes)" if saved.get("light") else ""
+        self.log(f"  {self.algo:<9} resumed at iteration {start} from {self.dir}{fresh}")
         return start, state
 
     def __call__(self, p: Progress) -> bool:
@@ -130,12 +139,14 @@ class SweepBook:
 
     def save(self, p: Progress, elapsed: float) -> None:
         """The state after this chunk and the curves so far (``curves.json``)."""
-        checkpoints.save(self.dir / "state", p.iteration, p.state, keep=1)
+        tree = light_part(p.state) if self.light else p.state
+        checkpoints.save(self.dir / "state", p.iteration, tree, keep=1)
         curves = {
             k: [np.asarray(x).tolist() for x in v] if k != "eval_iteration" else v
             for k, v in self.curves.items()
         }
-        (self.dir / "curves.json").write_text(json.dumps(dict(run_s=elapsed, curves=curves)))
+        record = dict(run_s=elapsed, curves=curves, light=self.light)
+        (self.dir / "curves.json").write_text(json.dumps(record))
 
     def result(self, trainer, loop: LoopResult, eval_keys, init_s: float) -> dict:
         """What ``sweep_trpo`` returns: the curves, the final returns (a run resumed after
@@ -162,6 +173,14 @@ class SweepBook:
         )
 
 
+def light_part(state) -> dict:
+    """A ``TrainState``'s fields less ``env_state``: what a light checkpoint keeps. A MuJoCo
+    batch's environment state is ~97% of a checkpoint (hopper, 12 runs × 1,000 MJX
+    environments: 77 of 80 MiB), too large to come back from the accelerator; the
+    policy, value, cost and keys are what training needs to go on."""
+    return {f.name: getattr(state, f.name) for f in dataclasses.fields(state) if f.name != "env_state"}
+
+
 def fold_keys(keys, value: int):
     """``fold_in(key, value)`` of every key of ``keys [R, 2]``."""
     return jax.vmap(lambda k: jax.random.fold_in(k, value))(keys)
@@ -180,19 +199,22 @@ def wall_budget(algo: str, max_minutes: float | None) -> list[Deadline]:
 
 
 def sweep_trpo(
-    config, expert, runs, log, norm, checkpoint_dir=None, max_minutes=None, plateau=None
-):
+    config, expert, runs, log, norm, checkpoint_dir=None, max_minutes=None, plateau=None,
+    light=False,
+):  # fmt: skip
     """Train all ``runs`` of one algorithm as one vmapped program; chunk by chunk, with
     evaluation after each. ``norm`` maps returns to normalised scores (for ``plateau``).
     Returns the curves and final returns, ``complete`` False when stopped by
     ``max_minutes`` (state and curves then wait in ``checkpoint_dir``). No NaN check: a
-    run that diverges must not end the others (its NaN returns show in the results)."""
+    run that diverges must not end the others (its NaN returns show in the results).
+    ``light``: checkpoints without the environments' state (``light_part``); a resume then
+    starts fresh episodes, so it no longer repeats an uninterrupted run exactly."""
     trainer = Trainer(config)
     keys = run_keys(runs)
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
     init_s = time.perf_counter() - t0
-    book = SweepBook(config.algo, config.iterations, log, norm, checkpoint_dir, plateau)
+    book = SweepBook(config.algo, config.iterations, log, norm, checkpoint_dir, plateau, light)
     start, state = book.resume(trainer, state, len(runs))
     eval_keys = fold_keys(keys, 99)
     loop = run_chunks(

@@ -76,6 +76,28 @@ def test_a_cut_sweep_resumes_to_the_uninterrupted_result(tmp_path, monkeypatch):
     _run(monkeypatch, tmp_path / "cut", "--checkpoint-dir", str(ckpt))
 
 
+def test_a_light_checkpoint_leaves_the_environments_out_and_resumes(tmp_path, monkeypatch):
+    """--light-checkpoints: the saved state has no env_state, the sweep resumes from it to
+    the end (fresh episodes, so not equal to the uninterrupted run: only its length is)."""
+    from gmmil_jax import checkpoints
+
+    ckpt = tmp_path / "ckpt"
+    light = ["--checkpoint-dir", str(ckpt), "--light-checkpoints"]
+    cut = _run(monkeypatch, tmp_path / "cut", *light, "--max-minutes", "1e-4")
+    assert cut["algorithms"]["gmmil"]["iterations_done"] == 2
+    saved = json.loads((ckpt / "cartpole-gmmil" / "curves.json").read_text())
+    assert saved["light"] is True
+    stored = checkpoints.restore(
+        ckpt / "cartpole-gmmil" / "state", {"iteration": np.zeros(2, np.int32)}, partial=True
+    )[1]
+    assert np.asarray(stored["iteration"]).tolist() == [2, 2]
+    (metadata,) = (ckpt / "cartpole-gmmil" / "state").glob("*/default/_METADATA")
+    assert "policy_params" in metadata.read_text() and "env_state" not in metadata.read_text()
+    done = _run(monkeypatch, tmp_path / "cut", *light)["algorithms"]["gmmil"]
+    assert done["complete"] and done["iterations_done"] == 4
+    assert len(done["eval_curve"][0]) == 2 and np.all(np.isfinite(done["eval_curve"]))
+
+
 def test_a_sweep_records_both_evaluations_and_its_commit(tmp_path, monkeypatch):
     entry = _run(monkeypatch, tmp_path / "both")["algorithms"]["gmmil"]
     assert entry["commit_state"] == "clean" and entry["commit"]
