@@ -61,8 +61,10 @@ def profile(name: str, work: Path) -> dict:
             ).split(),
             # light checkpoints: a 12-run MuJoCo sweep's full one (19 MiB packed, mostly the
             # environments) cannot come back, so a sweep cut at a hold's end restarted from 0
-            sweep_args=["--seeds", "3", "--light-checkpoints",
-                        "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split()],  # fmt: skip
+            sweep_args=[
+                "--seeds", "3", "--light-checkpoints",
+                "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split(),
+            ],  # fmt: skip
             classic=(
                 os.environ.get("QUEUE_CLASSIC", "cartpole acrobot mountaincar").split(),
                 ["--seeds", "7", "--algos",

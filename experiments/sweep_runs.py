@@ -178,7 +178,8 @@ def light_part(state) -> dict:
     batch's environment state is ~97% of a checkpoint (hopper, 12 runs × 1,000 MJX
     environments: 77 of 80 MiB), too large to come back from the accelerator; the
     policy, value, cost and keys are what training needs to go on."""
-    return {f.name: getattr(state, f.name) for f in dataclasses.fields(state) if f.name != "env_state"}
+    fields = [f.name for f in dataclasses.fields(state) if f.name != "env_state"]
+    return {name: getattr(state, name) for name in fields}
 
 
 def fold_keys(keys, value: int):

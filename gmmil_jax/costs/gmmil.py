@@ -85,14 +85,18 @@ def witness(
     w = jnp.ones(x.shape[0], x.dtype) if weights is None else weights
     kw = dict(block_size=block_size, precision=precision)
 
-    def sums(points):
-        sx = kernels.kernel_sums(points, x, state.bandwidths, w, **kw)
-        return sx, kernels.kernel_sums(points, state.expert_x, state.bandwidths, state.expert_w, **kw)
+    def sums(points):  # over the batch, over the expert set
+        bw = state.bandwidths
+        return (
+            kernels.kernel_sums(points, x, bw, w, **kw),
+            kernels.kernel_sums(points, state.expert_x, bw, state.expert_w, **kw),
+        )
 
     sx, sy = sums(x)
     mmd2 = _mmd2(state, w, sx, sy)
     n = x.shape[0]
-    return _normalised_witness(state, n, *sums(z), mmd2), _normalised_witness(state, n, sx, sy, mmd2), mmd2
+    c_z = _normalised_witness(state, n, *sums(z), mmd2)
+    return c_z, _normalised_witness(state, n, sx, sy, mmd2), mmd2
 
 
 def make_gmmil(spec: TaskSpec, config: GMMILConfig, mesh=None) -> CostLearner:
