@@ -37,7 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from sweep_runs import run_keys, stacked_expert  # noqa: E402
+from sweep_runs import SweepBook, run_keys, stacked_expert  # noqa: E402
 
 from gmmil_jax import checkpoints  # noqa: E402
 from gmmil_jax.config import TrainConfig, from_dict  # noqa: E402
@@ -101,11 +101,13 @@ def probe(args) -> dict:
     expert, runs = stacked_expert(config.env, sizes, seeds, config.subsample or 1)
     if not 0 <= args.run < len(runs):
         raise SystemExit(f"--run {args.run}: the sweep has runs 0..{len(runs) - 1} ({runs})")
-    state_dir = Path(args.checkpoint_dir) / f"{config.env}-{args.algo}" / "state"
-    if checkpoints.latest_step(state_dir) is None:
-        raise SystemExit(f"no checkpoint in {state_dir}: pass sweep.py's --checkpoint-dir")
+    folder = Path(args.checkpoint_dir) / f"{config.env}-{args.algo}"  # as sweep.py names it
+    if checkpoints.latest_step(folder / "state") is None:
+        raise SystemExit(f"no checkpoint in {folder / 'state'}: pass sweep.py's --checkpoint-dir")
     trainer = Trainer(config)
-    step, state = checkpoints.restore(state_dir, trainer.init(run_keys(runs), expert))
+    # the sweep's own resume: a light checkpoint's runs start from fresh episodes
+    book = SweepBook(config.algo, config.iterations, lambda *_: None, None, folder)
+    step, state = book.resume(trainer, trainer.init(run_keys(runs), expert), len(runs))
     s = jax.tree.map(lambda leaf: leaf[args.run], state)
     spec, policy, cost = trainer.spec, trainer.policy, s.cost_state
 
@@ -151,7 +153,7 @@ def probe(args) -> dict:
         algo=args.algo,
         run=dict(zip(("num_trajs", "seed"), runs[args.run])),
         iteration=int(step),
-        policy_std=None if spec.discrete else np.exp(np.asarray(dist[1])).mean(0).round(4).tolist(),
+        policy_std=None if spec.discrete else np.exp(np.asarray(dist[1])).mean(0).tolist(),
         mmd2=float(mmd2),
         bandwidths=np.asarray(cost.bandwidths).tolist(),
         shift_offset=offset,
