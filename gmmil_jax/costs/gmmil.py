@@ -80,19 +80,22 @@ def witness(
     ``z [L, D]``: where to evaluate it. Returns ``(c(z) [L], c(x) [N], MMD²)`` with c as in
     the module docstring; the reward TRPO sees at z is ``−c(z) + shift_offset(−c(x))``
     (features.py). For probing a trained cost (experiments/witness_probe.py); the training
-    reward computes c(x) alone, with the symmetric policy sums.
+    reward computes c(x) alone.
     """
     w = jnp.ones(x.shape[0], x.dtype) if weights is None else weights
     kw = dict(block_size=block_size, precision=precision)
 
+    bw = state.bandwidths
+
     def sums(points):  # over the batch, over the expert set
-        bw = state.bandwidths
         return (
             kernels.kernel_sums(points, x, bw, w, **kw),
             kernels.kernel_sums(points, state.expert_x, bw, state.expert_w, **kw),
         )
 
-    sx, sy = sums(x)
+    # at the batch's own pairs as the reward computes them: the symmetric policy sums
+    sx = kernels.symmetric_kernel_sums(x, bw, w, **kw)
+    sy = kernels.kernel_sums(x, state.expert_x, bw, state.expert_w, **kw)
     mmd2 = _mmd2(state, w, sx, sy)
     n = x.shape[0]
     c_z = _normalised_witness(state, n, *sums(z), mmd2)
