@@ -234,10 +234,8 @@ class Queue:
 
     # -- (b) benchmarks ------------------------------------------------------------
     def bench(self) -> None:
-        for name, cap, argv in self.p["bench"]:
+        for name, cap, argv in in_order(self.p["bench"], self.p.get("bench_steps")):
             item = f"bench:{name}"
-            if not selected(name, self.p.get("bench_steps")):
-                continue
             if self.done_marker("bench", name).exists():
                 self.log(f"{item}: done in an earlier hold, skipped")
                 continue
@@ -413,6 +411,17 @@ def selected(name: str, steps: list[str] | None) -> bool:
     """Whether ``QUEUE_BENCH``'s ``steps`` (None: all) name the bench item ``name``, itself
     or its family: ``env-throughput`` takes ``env-throughput.hopper`` and the other tasks."""
     return steps is None or name in steps or name.split(".")[0] in steps
+
+
+def in_order(items: list[tuple], steps: list[str] | None) -> list[tuple]:
+    """The bench ``items`` (name first) that ``steps`` select, in the order ``steps`` name
+    them (a family keeps the profile's order inside it); ``steps`` None: all, as listed.
+    ``QUEUE_BENCH="profile-gmmil.hopper env-throughput"`` runs the profile first."""
+    if steps is None:
+        return list(items)
+    rank = {step: i for i, step in enumerate(steps)}
+    chosen = [item for item in items if selected(item[0], steps)]
+    return sorted(chosen, key=lambda item: rank.get(item[0], rank.get(item[0].split(".")[0])))
 
 
 STEPS = ("experts", "bench", "sweep", "fig2", "fig4", "peer", "headline", "classic")

@@ -260,3 +260,16 @@ def test_a_bench_family_selects_its_per_task_items():
     assert not selected("env-throughput.ant", ["env-throughput.hopper", "witness"])
     assert not selected("witness-d14", ["witness"])  # a sibling item, not a family member
     assert selected("witness-d14", None)
+
+
+def test_bench_items_run_in_the_order_queue_bench_names_them():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from gpu_queue import in_order
+
+    items = [(n, 1, []) for n in ("env-throughput.hopper", "env-throughput.humanoid", "witness",
+                                  "throughput.hopper", "profile-gmmil.hopper")]  # fmt: skip
+    names = [i[0] for i in in_order(items, ["profile-gmmil.hopper", "env-throughput", "witness"])]
+    assert names == ["profile-gmmil.hopper", "env-throughput.hopper", "env-throughput.humanoid",
+                     "witness"]  # fmt: skip
+    assert [i[0] for i in in_order(items, None)] == [i[0] for i in items]
+    assert in_order(items, ["peer"]) == []
