@@ -26,7 +26,8 @@
 # wait:  follows the queue's log for up to QUEUE_WAIT_S seconds (default 540; at once when
 #        the queue is done), then packs what is finished into $OUT (<= 8 files).
 # Knobs: QUEUE_BUDGET_S (1400: the queue's whole time from `start`), EXPERT_MINUTES (9),
-# QUEUE_EXPERTS, QUEUE_BENCH (items or families, run in the order named), QUEUE_SWEEPS, QUEUE_PLATEAU, QUEUE_ORDER (the steps and their order, e.g. "sweep bench"),
+# QUEUE_EXPERTS, QUEUE_BENCH (items or families, run in the order named), QUEUE_SWEEPS,
+# QUEUE_PLATEAU, QUEUE_ORDER (the steps and their order, e.g. "sweep bench"),
 # QUEUE_SWEEP_RESERVE_S (seconds a sweep leaves for later steps), QUEUE_PROFILE (gpu | toy: the CPU dry run),
 # QUEUE_GPU_DIR (.gpu), QUEUE_SKIP_WHEELS=1 (no wheels to install: the CPU dry run),
 # QUEUE_WAIT_FOR=<item> (wait returns once that item is recorded: the dry run's cut).
