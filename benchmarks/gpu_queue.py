@@ -410,7 +410,15 @@ class Queue:
 def selected(name: str, steps: list[str] | None) -> bool:
     """Whether ``QUEUE_BENCH``'s ``steps`` (None: all) name the bench item ``name``, itself
     or its family: ``env-throughput`` takes ``env-throughput.hopper`` and the other tasks."""
-    return steps is None or name in steps or name.split(".")[0] in steps
+    return steps is None or _rank(name, steps) is not None
+
+
+def _rank(name: str, steps: list[str]) -> int | None:
+    """Where in ``steps`` the item ``name`` is named, itself or by its family (None: not)."""
+    for key in (name, name.split(".")[0]):
+        if key in steps:
+            return steps.index(key)
+    return None
 
 
 def in_order(items: list[tuple], steps: list[str] | None) -> list[tuple]:
@@ -419,9 +427,8 @@ def in_order(items: list[tuple], steps: list[str] | None) -> list[tuple]:
     ``QUEUE_BENCH="profile-gmmil.hopper env-throughput"`` runs the profile first."""
     if steps is None:
         return list(items)
-    rank = {step: i for i, step in enumerate(steps)}
     chosen = [item for item in items if selected(item[0], steps)]
-    return sorted(chosen, key=lambda item: rank.get(item[0], rank.get(item[0].split(".")[0])))
+    return sorted(chosen, key=lambda item: _rank(item[0], steps))
 
 
 STEPS = ("experts", "bench", "sweep", "fig2", "fig4", "peer", "headline", "classic")
