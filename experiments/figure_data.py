@@ -323,6 +323,53 @@ def select_entries(
     return {t: chosen[t] for t in known + sorted(set(chosen) - set(known))}
 
 
+def best_cells(
+    sweeps: Sequence[tuple[Path, dict[str, Any]]],
+) -> dict[str, dict[str, dict[int, dict[str, Any]]]]:
+    """``{task: {algorithm: {size: cell}}}``: for each dataset size on its own, the
+    best-trained table cell over ``sweeps`` (``(path, result)``, command-line order). Cells
+    scored on the policy's mode come first (what the published rows were scored on), then
+    the longest ``trained_length`` (a run cut by ``--max-minutes`` counts the iterations it
+    did, so a cut 255-iteration cell beats a complete 50-iteration one), then a complete
+    entry, then the most seeds at that size, then the later file. ``cell`` holds ``mean`` and
+    ``std`` (normalised, over seeds), ``scoring`` (``'mode'`` or ``'sampled'``), ``length``,
+    ``complete``, ``num_seeds``, ``path``, ``expert`` and ``random``. Tasks in
+    ``TASK_ORDER``, algorithms in the order first met."""
+    best: dict[str, dict[str, dict[int, dict[str, Any]]]] = {}
+    for order, (path, result) in enumerate(sweeps):
+        task = best.setdefault(result["task"], {})
+        for name, entry in result["algorithms"].items():
+            table, scoring = evaluation_table(entry)
+            length, complete = trained_length(name, entry), bool(entry.get("complete", True))
+            cells = task.setdefault(name, {})
+            for size, value in table.items():
+                n = int(float(size))
+                seeds = len({r["seed"] for r in entry["runs"] if r["num_trajs"] == n})
+                rank = (scoring == "mode", length, complete, seeds, order)
+                if n in cells and cells[n]["rank"] >= rank:
+                    continue
+                cells[n] = dict(
+                    mean=float(value["mean"]),
+                    std=float(value["std"]),
+                    scoring=scoring,
+                    length=length,
+                    complete=complete,
+                    num_seeds=seeds,
+                    path=path,
+                    expert=float(result["expert_return"]),
+                    random=float(result["random_return"]),
+                    rank=rank,
+                )
+    known = [t for t in TASK_ORDER if t in best]
+    return {
+        task: {
+            name: {n: {k: v for k, v in c.items() if k != "rank"} for n, c in sorted(cells.items())}
+            for name, cells in best[task].items()
+        }
+        for task in known + sorted(set(best) - set(known))
+    }
+
+
 def task_random_return(algos: dict[str, dict[str, Any]]) -> float | None:
     """Our random return for a task: that of the file of the chosen entry with the most
     iterations (every file of one task should agree: they read the same expert record);
