@@ -55,6 +55,11 @@ _VARIANTS = {
 }
 
 
+def json_rows(a: np.ndarray) -> list[list[float | None]]:
+    """``a [R, K]`` as JSON rows: floats, None where not finite (JSON has no NaN)."""
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in np.asarray(a)]
+
+
 def algo_settings(name: str) -> tuple[str, dict]:
     """The trainer algorithm and config overrides behind a sweep algorithm name."""
     if name in TRPO_ALGOS or name == "bc":
@@ -246,12 +251,12 @@ def main() -> None:
                 entry["plateau"] = dict(
                     window=plateau[0], tol=plateau[1], stopped_at=res["stopped_at"]
                 )
-            tr = res["train_return"]  # [R, iterations]; NaN where no episode ended
-            entry["train_return_curve"] = [
-                [None if not np.isfinite(v) else float(v) for v in r] for r in tr
-            ]
+            # [R, iterations]; None where no episode ended
+            entry["train_return_curve"] = json_rows(res["train_return"])
             if res["mmd2"] is not None:
                 entry["mmd2_curve"] = res["mmd2"].tolist()
+            if res["policy_std"] is not None:  # a Gaussian policy's σ at each evaluation
+                entry["policy_std_curve"] = json_rows(res["policy_std"])
         result["algorithms"][name] = entry
         result["wall_s"] = time.perf_counter() - t_all
         out_path.write_text(json.dumps(result))  # after every algorithm: an interruption loses one

@@ -33,6 +33,33 @@ def plateaued(norm_curve: np.ndarray, window: int, tol: float) -> bool:
     return bool(np.all(last.max(axis=1) - last.min(axis=1) < tol))
 
 
+def policy_std(policy_params) -> np.ndarray | None:
+    """``[R]`` the Gaussian policy's width per run: the mean over action dimensions of
+    σ = exp(log_std) (``GaussianHead``'s state-independent parameter, stacked ``[R, D]``);
+    None for a categorical policy (no ``log_std``). The sampled evaluation plays actions
+    this wide about the mode, so it says how far the two scores can part."""
+    found = [
+        leaf
+        for path, leaf in jax.tree_util.tree_leaves_with_path(policy_params)
+        if getattr(path[-1], "key", None) == "log_std"
+    ]
+    if not found:
+        return None
+    (log_std,) = found
+    return np.exp(np.asarray(log_std, dtype=np.float64)).mean(axis=-1)
+
+
+def std_curve(curves: dict[str, list]) -> np.ndarray | None:
+    """``[R, evaluations]`` of the ``policy_std`` recorded at each evaluation, NaN at the
+    front for evaluations made before it was recorded (a sweep resumed from older curves);
+    None where none was (a categorical policy)."""
+    rows = curves.get("policy_std") or []
+    if not rows:
+        return None
+    missing = len(curves["eval_return"]) - len(rows)
+    return np.stack([np.full(len(rows[0]), np.nan)] * missing + list(rows), axis=1)
+
+
 def stacked_expert(task: str, sizes: list[int], seeds: list[int], subsample: int):
     """ExpertData ``[R, M, …]`` for runs (size, seed), R = len(sizes)·len(seeds)."""
     demos = experts.load_demos(task)
@@ -64,8 +91,9 @@ class SweepBook:
     """The sweep's hook and its books: per-chunk curves, the log line, the checkpoint and
     ``curves.json`` in ``checkpoint_dir`` (resumed from there), the plateau stop.
 
-    ``curves``: ``train_return`` and ``mmd2`` ``[R, K]`` a chunk, ``eval_return`` and
-    ``eval_return_deterministic`` ``[R]`` an evaluation, ``eval_iteration`` its iteration.
+    ``curves``: ``train_return`` and ``mmd2`` ``[R, K]`` a chunk, ``eval_return``,
+    ``eval_return_deterministic`` and ``policy_std`` (a Gaussian policy's) ``[R]`` an
+    evaluation, ``eval_iteration`` its iteration.
     """
 
     def __init__(
@@ -80,6 +108,7 @@ class SweepBook:
             "mmd2",
             "eval_return",
             "eval_return_deterministic",
+            "policy_std",
             "eval_iteration",
         )
         self.curves: dict[str, list] = {name: [] for name in names}
@@ -104,6 +133,7 @@ class SweepBook:
         }
         # curves saved before the mode was evaluated: NaN for those chunks
         curves.setdefault("eval_return_deterministic", [])
+        curves.setdefault("policy_std", [])  # older curves: NaN before (std_curve)
         missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
         nan = np.full(num_runs, np.nan)
         curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
@@ -121,11 +151,15 @@ class SweepBook:
         curves["eval_return"].append(p.eval_returns.mean(axis=1))
         curves["eval_return_deterministic"].append(p.eval_returns_deterministic.mean(axis=1))
         curves["eval_iteration"].append(p.iteration)
+        std = policy_std(p.state.policy_params)
+        if std is not None:
+            curves["policy_std"].append(std)
         elapsed = self.run_s_before + p.wall_s
+        width = "" if std is None else f", σ {std.mean():.3f}"
         self.log(
             f"  {self.algo:<9} iter {p.iteration:>4}/{self.iterations}  "
             f"eval {p.eval_returns_deterministic.mean():8.1f} mode, "
-            f"{p.eval_returns.mean():8.1f} sampled  ({elapsed:6.1f} s)"
+            f"{p.eval_returns.mean():8.1f} sampled{width}  ({elapsed:6.1f} s)"
         )
         if self.dir:
             self.save(p, elapsed)
@@ -166,6 +200,7 @@ class SweepBook:
             eval_curve=np.stack(curves["eval_return"], axis=1),
             eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
             eval_iteration=curves["eval_iteration"],
+            policy_std=std_curve(curves),
             compile_s=init_s + loop.compile_s,
             run_s=self.run_s_before + loop.wall_s,
             complete=loop.stopped != "deadline",

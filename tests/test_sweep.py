@@ -106,6 +106,7 @@ def test_a_sweep_records_both_evaluations_and_its_commit(tmp_path, monkeypatch):
         assert np.isfinite(run["normalized_deterministic"])
     assert set(entry["table_deterministic"]) == set(entry["table"]) == {"1", "4"}
     assert np.shape(entry["eval_curve_deterministic"]) == np.shape(entry["eval_curve"])
+    assert "policy_std_curve" not in entry  # cartpole: a categorical policy
 
 
 def test_a_dirty_tree_is_refused_without_allow_dirty(tmp_path, monkeypatch):
@@ -188,3 +189,63 @@ def test_group_distances_match_brute_force():
     for name, cols in groups.items():
         ref = np.mean(np.sum((x[:, None, cols] - y[None, :, cols]) ** 2, -1))
         np.testing.assert_allclose(got[name], ref, rtol=1e-10)
+
+
+def test_policy_std_is_each_runs_mean_sigma_and_none_for_categorical():
+    """``policy_std`` of a vmapped Gaussian policy (2 runs, 3 action dimensions) is the mean
+    over dimensions of exp(log_std), by hand; a categorical policy has none."""
+    import jax
+
+    from gmmil_jax.networks import make_policy
+
+    sweep_runs = load_script("experiments/sweep_runs.py")
+    keys = jax.random.split(jax.random.key(0), 2)
+    params = jax.vmap(make_policy(5, 3, False, (8,)).init)(keys)
+    log_std = np.array([[0.0, -1.0, 0.5], [-2.0, -2.0, -2.0]])
+    flat = jax.tree_util.tree_leaves_with_path(params)
+    (path,) = [p for p, _ in flat if getattr(p[-1], "key", None) == "log_std"]
+
+    def put(p, leaf):
+        return log_std if p == path else leaf
+
+    params = jax.tree_util.tree_map_with_path(put, params)
+    np.testing.assert_allclose(
+        sweep_runs.policy_std(params), np.exp(log_std).mean(axis=1), rtol=1e-6
+    )
+    categorical = jax.vmap(make_policy(5, 2, True, (8,)).init)(keys)
+    assert sweep_runs.policy_std(categorical) is None
+
+
+def test_std_curve_pads_evaluations_made_before_it_was_recorded():
+    sweep_runs = load_script("experiments/sweep_runs.py")
+    curves = dict(eval_return=[np.zeros(2)] * 3, policy_std=[np.array([0.5, 0.4])])
+    curve = sweep_runs.std_curve(curves)
+    assert curve.shape == (2, 3) and np.isnan(curve[:, :2]).all()
+    np.testing.assert_array_equal(curve[:, 2], [0.5, 0.4])
+    assert sweep_runs.std_curve(dict(eval_return=[np.zeros(2)], policy_std=[])) is None
+    assert sweep.json_rows(curve)[0] == [None, None, 0.5]
+
+
+@pytest.mark.slow
+def test_a_gaussian_sweep_records_its_policy_std_and_resumes_it(tmp_path, monkeypatch):
+    """reacher (a Gaussian policy, MuJoCo's C engine), 4 iterations in chunks of 2, cut
+    after the first chunk and resumed: ``policy_std_curve`` has a σ per run and evaluation,
+    near the initial σ = 1, its first column the one the cut saved in ``curves.json``."""
+    out, ckpt = tmp_path / "out", tmp_path / "ckpt"
+    argv = [
+        "sweep.py", "--task", "reacher", "--algos", "gmmil", "--sizes", "1", "--seeds", "2",
+        "--iterations", "4", "--chunk-size", "2", "--out", str(out), "--checkpoint-dir", str(ckpt),
+        "--config", "num_envs=4", "rollout_length=25", "eval_episodes=2",
+    ]  # fmt: skip
+    info = {**runs.environment_info(), "commit_state": "clean"}
+    monkeypatch.setattr(sweep, "environment_info", lambda: info)
+    monkeypatch.setattr(sys, "argv", [*argv, "--max-minutes", "1e-4"])
+    sweep.main()
+    saved = json.loads((ckpt / "reacher-gmmil" / "curves.json").read_text())["curves"]
+    assert np.shape(saved["policy_std"]) == (1, 2)
+    monkeypatch.setattr(sys, "argv", argv)
+    sweep.main()
+    done = json.loads((out / "reacher.json").read_text())["algorithms"]["gmmil"]
+    std = np.array(done["policy_std_curve"], dtype=float)
+    assert done["complete"] and std.shape == (2, 2) and np.all((std > 0.5) & (std < 1.5))
+    np.testing.assert_allclose(std[:, 0], saved["policy_std"][0], rtol=1e-6)
