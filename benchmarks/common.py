@@ -25,6 +25,15 @@ def script_parser(doc: str) -> argparse.ArgumentParser:
     return p
 
 
+_START = time.perf_counter()
+
+
+def say(message: str) -> None:
+    """Print ``[  12.3 s] message`` at once (seconds since the script's import): a run
+    killed at its time limit (the accelerator queue's items) still shows where it was."""
+    print(f"[{time.perf_counter() - _START:7.1f} s] {message}", flush=True)
+
+
 def best_time(
     fn: Callable, *args: Any, repeats: int = 3, clock: Callable[[], float] = time.perf_counter
 ) -> float:
@@ -65,13 +74,15 @@ def result_path(out: str | Path, stem: str, info: dict[str, Any]) -> Path:
 
 
 def write_result(
-    out: str | Path, stem: str, info: dict[str, Any], args: Any, **fields: Any
+    out: str | Path, stem: str, info: dict[str, Any], args: Any, quiet: bool = False, **fields: Any
 ) -> Path:
     """``result_path(out, stem, info)`` holding the environment, the script's arguments and
-    ``fields`` (indented JSON); prints its path."""
+    ``fields`` (indented JSON); prints its path (``quiet``: not, for the partial results a
+    script writes after each measurement, so that a cut run keeps what it measured)."""
     path = result_path(out, stem, info)
     path.write_text(json.dumps(dict(environment=info, args=vars(args), **fields), indent=2))
-    print(f"wrote {path}")
+    if not quiet:
+        print(f"wrote {path}")
     return path
 
 

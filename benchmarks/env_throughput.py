@@ -48,7 +48,7 @@ from pathlib import Path
 import jax
 import mujoco
 import numpy as np
-from common import best_cpu_time, best_time, compile_timed, result_path
+from common import best_cpu_time, best_time, compile_timed, result_path, say
 from mujoco import mjx, rollout
 
 from gmmil_jax import envs
@@ -173,6 +173,10 @@ def compile_all(jobs: list[dict], threads: int, skip_raw_mjx: bool = False) -> N
             job["raw_compiled"], job["raw_compile_s"] = fn, 0.0
             return
         job[kind + "_compiled"], job[kind + "_compile_s"] = compile_timed(fn, *args)
+        say(
+            f"  compiled {kind} {job['task']} B={job['num_envs']} {job['backend']} "
+            f"{job['physics']} in {job[kind + '_compile_s']:.1f} s"
+        )
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=threads) as pool:
         list(pool.map(one, work))

@@ -36,20 +36,23 @@ def profile(name: str, work: Path) -> dict:
             targets=TARGETS,
             # One item per task (name "<family>.<task>", QUEUE_BENCH takes either): hopper's 8
             # env scans alone compiled in 104 s on an H200, and six tasks in one 240-second
-            # item were cut with nothing written (session 23).
+            # item were cut with nothing written (session 23); one task's 8 scans were cut at
+            # 200 s, and the profile and trainer items at 200 and 240 s, all with nothing
+            # written (session 25). So: the trainer's batch only (4 scans), longer limits, and
+            # scripts that print each compile and write after each measurement.
             bench=[
-                *((f"env-throughput.{task}", 200, ["benchmarks/env_throughput.py", "--env", task,
-                   "--num-envs", "1000", "8000", "--length", "50", "--physics", "faithful",
+                *((f"env-throughput.{task}", 300, ["benchmarks/env_throughput.py", "--env", task,
+                   "--num-envs", "1000", "--length", "50", "--physics", "faithful",
                    "fast", "--out", str(bench / "env" / task)]) for task in MUJOCO),
                 ("witness", 120, ["benchmarks/witness.py", "--m", "12000", "--block", "2048",
                  "4096", "8192", "--rff-features", "1024", "--out", str(bench)]),
                 ("witness-d14", 60, ["benchmarks/witness.py", "--m", "1250", "--d", "14",
                  "--block", "2048", "8192", "--rff-features", "1024", "--out",
                  str(bench / "d14")]),
-                *((f"throughput.{task}", 240, ["benchmarks/throughput.py", "--env", task,
+                *((f"throughput.{task}", 300, ["benchmarks/throughput.py", "--env", task,
                    "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "5",
                    "--out", str(bench / "trainer" / task)]) for task in ("hopper", "humanoid")),
-                *((f"profile-{algo}.{task}", 200, ["benchmarks/profile_iteration.py", "--env",
+                *((f"profile-{algo}.{task}", 360, ["benchmarks/profile_iteration.py", "--env",
                    task, "--algo", algo, "--out", str(bench / f"profile-{algo}" / task)])
                   for algo in ("gmmil", "gail") for task in ("hopper", "humanoid")),
             ],  # fmt: skip

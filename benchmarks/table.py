@@ -112,6 +112,8 @@ def profile_rows(doc: dict) -> list[Row]:
     rows = []
     for r in doc.get("results", []):
         ph = r["phases"]
+        if "iteration" not in ph:  # cut before the whole iteration was timed (complete: false)
+            continue
         it = ph["iteration"]["seconds"]
         shares = [f"{100 * ph[k]['seconds'] / it:.0f}%" if k in ph else "–" for k in PHASES]
         expert = r.get("expert", "shipped")  # files before synthetic sets were all shipped

@@ -5,7 +5,8 @@
 For each batch size B (environments per run) it times, after compilation,
 - ``rollout``: T steps of the batched env with the policy sampling actions,
 - ``iteration``: a whole compiled chunk (rollout, GAE, TRPO step, value fit),
-and writes one JSON file with device, versions, commit, compile times and steps/s.
+and writes one JSON file with device, versions, commit, compile times and steps/s (after
+every batch size, so that a run cut at its time limit keeps what it measured).
 Speed is reported as a ratio within one run (iteration ÷ rollout); absolute numbers
 depend on the machine.
 """
@@ -15,7 +16,7 @@ from __future__ import annotations
 import time
 
 import jax
-from common import best_time, script_parser, write_result
+from common import best_time, say, script_parser, write_result
 
 from gmmil_jax import envs
 from gmmil_jax.config import preset
@@ -77,7 +78,9 @@ def main() -> None:
     results = []
     for task in args.env:
         for b in args.num_envs:
+            say(f"{task} B={b}: rollout")
             r = bench_rollout(task, b, args.rollout_length, args.repeats)
+            say(f"  rollout: compile {r['compile_s']:.1f} s, {r['steps_per_s']:,.0f} steps/s")
             it = bench_iteration(task, b, args.rollout_length, args.chunk, args.repeats)
             row = dict(
                 task=task,
@@ -91,8 +94,11 @@ def main() -> None:
             print(
                 f"{task:<12} B={b:<6} rollout {r['steps_per_s']:>12,.0f} steps/s   "
                 f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
-                f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)"
+                f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)",
+                flush=True,
             )
+            # after every row, so that a run cut at its time limit keeps what it measured
+            write_result(args.out, "throughput", info, args, quiet=True, results=results)
     write_result(args.out, "throughput", info, args, results=results)
 
 

@@ -132,3 +132,34 @@ def test_table_reads_both_env_throughput_layouts_and_skips_bad_files(tmp_path):
     assert any("notes.json: not a known" in n for n in notes)
     text = table.markdown(["a", "b"], [[1234567.0, None]])
     assert text.splitlines()[-1] == "| 1,234,567 | – |"
+
+
+def test_a_cut_profile_keeps_the_phases_it_measured(tmp_path, monkeypatch, capsys):
+    """profile_iteration.py writes its JSON after every phase: killed while timing the third
+    phase (here: an exception from its timer), the file holds the first two, marked
+    ``complete: false``, and the table reader skips the partial row."""
+    import profile_iteration
+
+    calls = []
+    real = profile_iteration.best_time
+
+    def cut_at_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("cut")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(profile_iteration, "best_time", cut_at_third)
+    argv = ["profile_iteration.py", "--env", "cartpole", "--num-envs", "4"]
+    argv += ["--rollout-length", "10", "--repeats", "1", "--out", str(tmp_path)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(KeyboardInterrupt):
+        profile_iteration.main()
+    (path,) = tmp_path.glob("profile-gmmil-*.json")
+    (row,) = json.loads(path.read_text())["results"]
+    assert row["complete"] is False and row["task"] == "cartpole"
+    assert list(row["phases"]) == ["init_s", "rollout", "cost"]
+    assert all(row["phases"][k]["seconds"] > 0 for k in ("rollout", "cost"))
+    out = capsys.readouterr().out
+    assert "rollout: compile" in out and "cost: compile" in out and "gae" not in out
+    assert table.profile_rows(json.loads(path.read_text())) == []
