@@ -102,6 +102,10 @@ def summary(paths: list[Path]) -> str:
         sizes = sorted(ours | set(pub["sizes"] if pub else ()))
         first = next(iter(next(iter(algos.values())).values()))
         head = f"ours: expert {_number(first['expert'])}, random {_number(first['random'])}"
+        cells_of_task = [c for by_size in algos.values() for c in by_size.values()]
+        scales = {(c["expert"], c["random"]) for c in cells_of_task}
+        if len(scales) > 1:  # files of older expert records: each cell is its own file's scale
+            head += f" in the first file; {len(scales)} expert records among the files"
         if pub:
             head += f"; published: GAIL's expert {pub['expert']:,.2f}"
         lines = [
@@ -120,7 +124,7 @@ def summary(paths: list[Path]) -> str:
             by_size = dict(zip(pub["sizes"], scores))
             row = [f"{by_size[n]:.2f}" if n in by_size else "–" for n in sizes]
             lines.append(f"| {STYLES[name]['label']}, published | " + " | ".join(row) + " |")
-        used = sorted({str(c["path"]) for by_size in algos.values() for c in by_size.values()})
+        used = sorted({str(c["path"]) for c in cells_of_task})
         lines += ["", "From: " + ", ".join(f"`{u}`" for u in used)]
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)

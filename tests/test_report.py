@@ -98,3 +98,11 @@ def test_command_line_takes_folders_and_says_what_is_wrong(tmp_path):
     done = subprocess.run([*cmd, str(bad.parent)], capture_output=True, text=True)
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.startswith(f"error: {bad}: not JSON")
+
+
+def test_summary_says_when_the_files_score_against_different_experts(tmp_path):
+    old = mode_scored(sweep_result("ant", dict(gmmil=(50, 0.0)), sizes=(4,), expert=900.0))
+    new = mode_scored(sweep_result("ant", dict(gail=(50, 0.0)), sizes=(4,)))
+    paths = [write(tmp_path / "a" / "ant.json", old), write(tmp_path / "b" / "ant.json", new)]
+    assert "2 expert records among the files" in report.summary(paths).splitlines()[0]
+    assert "expert records" not in report.summary(paths[:1])
