@@ -98,8 +98,8 @@ def main() -> None:
                 flush=True,
             )
             # after every row, so that a run cut at its time limit keeps what it measured
-            write_result(args.out, "throughput", info, args, quiet=True, results=results)
-    write_result(args.out, "throughput", info, args, results=results)
+            path = write_result(args.out, "throughput", info, args, quiet=True, results=results)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -100,9 +100,9 @@ def summary(paths: list[Path]) -> str:
         pub = PUBLISHED.get(task)
         ours = {n for by_size in algos.values() for n in by_size}
         sizes = sorted(ours | set(pub["sizes"] if pub else ()))
-        first = next(iter(next(iter(algos.values())).values()))
-        head = f"ours: expert {_number(first['expert'])}, random {_number(first['random'])}"
         cells_of_task = [c for by_size in algos.values() for c in by_size.values()]
+        first = cells_of_task[0]
+        head = f"ours: expert {_number(first['expert'])}, random {_number(first['random'])}"
         scales = {(c["expert"], c["random"]) for c in cells_of_task}
         if len(scales) > 1:  # files of older expert records: each cell is its own file's scale
             head += f" in the first file; {len(scales)} expert records among the files"
