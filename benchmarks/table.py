@@ -52,24 +52,31 @@ def _fmt(x: Any) -> str:
 
 
 def env_throughput_rows(doc: dict) -> list[Row]:
-    """Per task, its largest batch: ours, raw mjx.step, ours/raw (files hold ``results`` or ``runs``)."""
+    """Per task, backend and physics profile, its largest batch: ours, the simulator's own
+    loop (raw ``mjx.step`` for MJX, ``mujoco.rollout`` for the C engine), ours/raw.
+
+    Files hold ``results``, or ``runs``: a list of calls or a dict of named ones; a result's
+    other physics profiles sit in its ``by_physics``."""
     results = list(doc.get("results", []))
-    for run in doc.get("runs", []):
+    runs = doc.get("runs", [])
+    for run in runs.values() if isinstance(runs, dict) else runs:
         results += run.get("results", [])
-    best: dict[str, dict] = {}
+    results += [other for r in results for other in r.get("by_physics", {}).values()]
+    best: dict[tuple, dict] = {}
     for r in results:
-        if r["task"] not in best or r["num_envs"] > best[r["task"]]["num_envs"]:
-            best[r["task"]] = r
+        key = (r["task"], r.get("backend", "mjx"), r.get("physics", "faithful"))
+        if key not in best or r["num_envs"] > best[key]["num_envs"]:
+            best[key] = r
     return [
         [
-            t,
+            *key,
             r["num_envs"],
             r["ours"]["steps_per_s"],
-            r["raw_mjx"]["steps_per_s"],
+            (r.get("raw_mjx") or r["rollout_c"])["steps_per_s"],
             r["ours_over_raw"],
             _where(doc),
         ]
-        for t, r in best.items()
+        for key, r in best.items()
     ]
 
 
@@ -201,8 +208,10 @@ def scaling_rows(doc: dict) -> list[Row]:
 # name prefix → (title, headers, rows); "env-throughput" is tried before "throughput".
 KINDS: dict[str, tuple[str, list[str], Callable[[dict], list[Row]]]] = {
     "env-throughput": (
-        "Env steps/s: our task wrapper vs raw mjx.step (the simulator's ceiling)",
-        ["task", "B", "ours steps/s", "raw steps/s", "ours/raw", "device @commit"],
+        "Env steps/s: our task wrapper vs the simulator's own loop (raw mjx.step; "
+        "mujoco.rollout for the C engine)",
+        ["task", "backend", "physics", "B", "ours steps/s", "raw steps/s", "ours/raw",
+         "device @commit"],  # fmt: skip
         env_throughput_rows,
     ),
     "throughput": (
@@ -302,7 +311,7 @@ def collect(folder: str | Path) -> tuple[dict[str, list[Row]], list[str]]:
             continue
         try:
             rows[kind] += KINDS[kind][2](json.loads(path.read_text()))
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        except (json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError) as err:
             notes.append(f"{path.name}: unreadable ({type(err).__name__}: {err}), skipped")
     return rows, notes
 

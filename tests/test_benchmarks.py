@@ -109,8 +109,8 @@ def test_table_reads_both_env_throughput_layouts_and_skips_bad_files(tmp_path):
     rows, notes = table.collect(tmp_path)
     # the largest batch per task, whichever layout it came from
     assert rows["env-throughput"] == [
-        ["hopper", 1000, 300.0, 400.0, 0.75, "cpu:cpu @abc1234"],
-        ["ant", 128, 5.0, 10.0, 0.5, "cpu:cpu @abc1234"],
+        ["hopper", "mjx", "faithful", 1000, 300.0, 400.0, 0.75, "cpu:cpu @abc1234"],
+        ["ant", "mjx", "faithful", 128, 5.0, 10.0, 0.5, "cpu:cpu @abc1234"],
     ]
     assert rows["throughput"] == []  # "env-throughput-…" is not read as "throughput-…"
     [(task, algo, span, slope_n, *_)] = rows["scaling"]
@@ -132,6 +132,17 @@ def test_table_reads_both_env_throughput_layouts_and_skips_bad_files(tmp_path):
     assert any("notes.json: not a known" in n for n in notes)
     text = table.markdown(["a", "b"], [[1234567.0, None]])
     assert text.splitlines()[-1] == "| 1,234,567 | – |"
+
+
+def test_table_reads_every_committed_result():
+    """Each file in benchmarks/results/ gives its rows: none crashes the table, and a named
+    benchmark result the reader cannot parse shows up as a note (here: none does)."""
+    rows, notes = table.collect(Path(table.__file__).parent / "results")
+    assert [n for n in notes if "unreadable" in n] == []
+    gpu = [r for r in rows["env-throughput"] if "NVIDIA" in r[-1]]
+    assert {(r[0], r[2]) for r in gpu} >= {("hopper", "faithful"), ("hopper", "fast")}
+    assert any(r[1] == "mujoco" for r in rows["env-throughput"])  # the C engine's files
+    assert any(r[:2] == ["hopper", "gmmil"] and "NVIDIA" in r[-1] for r in rows["profile"])
 
 
 def test_a_cut_profile_keeps_the_phases_it_measured(tmp_path, monkeypatch, capsys):
