@@ -51,16 +51,22 @@ def _fmt(x: Any) -> str:
     return f"{x:.3g}" if abs(x) < 10 else f"{x:.1f}"
 
 
-def env_throughput_rows(doc: dict) -> list[Row]:
-    """Per task, backend and physics profile, its largest batch: ours, the simulator's own
-    loop (raw ``mjx.step`` for MJX, ``mujoco.rollout`` for the C engine), ours/raw.
-
-    Files hold ``results``, or ``runs``: a list of calls or a dict of named ones; a result's
-    other physics profiles sit in its ``by_physics``."""
+def env_results(doc: dict) -> list[dict]:
+    """The result rows of one ``env_throughput.py`` file (also read by experiments/budget.py):
+    its ``results``, then those of its ``runs``, a list of calls or a dict of named ones."""
     results = list(doc.get("results", []))
     runs = doc.get("runs", [])
     for run in runs.values() if isinstance(runs, dict) else runs:
         results += run.get("results", [])
+    return results
+
+
+def env_throughput_rows(doc: dict) -> list[Row]:
+    """Per task, backend and physics profile, its largest batch: ours, the simulator's own
+    loop (raw ``mjx.step`` for MJX, ``mujoco.rollout`` for the C engine), ours/raw.
+
+    A result's other physics profiles sit in its ``by_physics``."""
+    results = env_results(doc)
     results += [other for r in results for other in r.get("by_physics", {}).values()]
     best: dict[tuple, dict] = {}
     for r in results:

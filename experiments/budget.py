@@ -19,7 +19,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from table import env_results  # noqa: E402  (the benchmark files' reader, pure Python)
 
 # task: (sizes, iterations, subsample)  [hyperparameters.md]
 PROTOCOL = {
@@ -40,18 +45,13 @@ def steps_per_s(files: list[dict]) -> dict[str, tuple[int, float, str]]:
     """Best measured (batch, ours steps/s, device) per task."""
     best: dict[str, tuple[int, float, str]] = {}
     for f in files:
-        runs = f.get("runs") or [f]
-        for run in runs:
-            for r in run.get("results", []):
-                if "ours" not in r:
-                    continue
-                prev = best.get(r["task"])
-                if prev is None or r["ours"]["steps_per_s"] > prev[1]:
-                    best[r["task"]] = (
-                        r["num_envs"],
-                        r["ours"]["steps_per_s"],
-                        f["environment"]["device"],
-                    )
+        for r in env_results(f):
+            if "ours" not in r:
+                continue
+            prev = best.get(r["task"])
+            if prev is None or r["ours"]["steps_per_s"] > prev[1]:
+                device = f["environment"]["device"]
+                best[r["task"]] = (r["num_envs"], r["ours"]["steps_per_s"], device)
     return best
 
 
