@@ -4,15 +4,19 @@
         benchmarks/results/witness-gpu-*.json
 
 Per task, one algorithm's sweep trains R = sizes × seeds runs of ``iterations`` ×
-50,000 env steps (hyperparameters.md). Its time is estimated from below as
+50,000 env steps (hyperparameters.md). Its time is estimated as
 
     env   = R · iterations · 50,000 / (env steps/s at the largest measured batch)
     witness (GMMIL only) = R · iterations · N(N+M) / (kernel pairs/s measured)
 
 with N = 50,000 policy pairs and M = the largest dataset's subsampled expert pairs.
-TRPO, GAE and value fits are not in it (the profile shows their share), so the env part
-is a floor; the witness rate is the slowest measured (humanoid's 393 dimensions), which
-overstates it for smaller tasks. Prints a markdown table for RESULTS.md.
+TRPO, GAE and value fits are not in it (the profile shows their share); the witness rate
+is the slowest measured (humanoid's 393 dimensions), which overstates it for smaller tasks.
+A sweep steps R × 1,000 environments at once: where the rate was measured at a smaller
+batch (a GPU not yet full), the sweep runs faster than that rate and the row is an upper
+estimate, not a floor (hopper on an H200: 16,412 steps/s at 1,000 environments, ~70,000
+in a 12-run sweep, its evaluations and compile included). Each row says which. Prints a
+markdown table for RESULTS.md.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ PROTOCOL = {
     "humanoid": ([80, 160, 240], 1500, 20, 1000),
 }
 BATCH = 50_000
+ENVS_PER_RUN = 1_000  # the protocol's 50,000 steps per iteration as 1,000 envs × 50 steps
 # Trained algorithms per task sweep: GMMIL (+witness) and the env-bound others
 # (GAIL λ=0 and 1e-3, FEM, GTAL), Fig. 4's two IS runs at one size, Fig. 2's 4 rates at one.
 OTHERS_FULL = 4
@@ -64,6 +69,13 @@ def pairs_per_s(files: list[dict]) -> float | None:
         if r.get("precision") == "highest" and "pairs_per_s" in r
     ]
     return min(rates) if rates else None
+
+
+def bound(measured_batch: int, runs: int) -> str:
+    """What a row's time is: ``floor`` when its rate was measured at the sweep's batch
+    (``runs`` × 1,000 environments) or above, ``upper estimate`` when below (the sweep's
+    larger batch runs faster than the rate used)."""
+    return "floor" if measured_batch >= runs * ENVS_PER_RUN else "upper estimate"
 
 
 def budget(task: str, env_rate: float, witness_rate: float | None, seeds: int) -> dict:
@@ -100,22 +112,28 @@ def main() -> None:
         else "witness: not measured (GMMIL column blank)"
     )
     print(
-        "\n| task | runs | env steps per algorithm | env steps/s (batch, device) | GMMIL env + witness | whole task sweep (floor) |"
+        "\n| task | runs | env steps per algorithm | env steps/s (batch, device) | sweep batch "
+        "| GMMIL env + witness | whole task sweep |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     grand = 0.0
+    kinds: set[str] = set()
     for task in PROTOCOL:
         if task not in env:
-            print(f"| {task} | – | – | not measured | – | – |")
+            print(f"| {task} | – | – | not measured | – | – | – |")
             continue
         batch, rate, device = env[task]
         b = budget(task, rate, wit, args.seeds)
+        kind = bound(batch, b["runs"])
+        kinds.add(kind)
         grand += b["total_s"]
         print(
-            f"| {task} | {b['runs']} | {b['env_steps'] / 1e6:.0f}M | {rate:,.0f} ({batch}, {device}) | "
-            f"{(b['env_s'] + b['witness_s']) / 60:.1f} min | {b['total_s'] / 60:.0f} min |"
+            f"| {task} | {b['runs']} | {b['env_steps'] / 1e6:.0f}M "
+            f"| {rate:,.0f} ({batch}, {device}) | {b['runs'] * ENVS_PER_RUN:,} "
+            f"| {(b['env_s'] + b['witness_s']) / 60:.1f} min "
+            f"| {b['total_s'] / 60:.0f} min ({kind}) |"
         )
-    print(f"\nAll measured tasks: {grand / 3600:.1f} device-hours (floor).")
+    print(f"\nAll measured tasks: {grand / 3600:.1f} device-hours ({' and '.join(sorted(kinds))}).")
 
 
 if __name__ == "__main__":

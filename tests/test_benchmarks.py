@@ -1,4 +1,5 @@
-"""The pure parts of the benchmark scripts: the scaling fit and the results table reader.
+"""The pure parts of the benchmark scripts: the scaling fit, the results table reader and
+experiments/budget.py's estimate.
 
 The scripts live in benchmarks/ (run as ``python benchmarks/<script>.py``), so that folder
 is put on the import path here.
@@ -174,3 +175,24 @@ def test_a_cut_profile_keeps_the_phases_it_measured(tmp_path, monkeypatch, capsy
     out = capsys.readouterr().out
     assert "rollout: compile" in out and "cost: compile" in out and "gae" not in out
     assert table.profile_rows(json.loads(path.read_text())) == []
+
+
+def test_budget_says_when_its_rate_was_measured_below_the_sweeps_batch(capsys, monkeypatch):
+    """experiments/budget.py on the committed hopper GPU file (1,000 environments): a 12-run
+    sweep steps 12,000 at once, so its row is an upper estimate; measured at the sweep's
+    batch or above, a floor. The env part is R · iterations · 50,000 / rate."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    import budget
+
+    assert budget.bound(1000, 12) == "upper estimate"
+    assert budget.bound(12_000, 12) == budget.bound(16_000, 12) == "floor"
+    b = budget.budget("hopper", 10_000.0, None, seeds=3)
+    assert b["runs"] == 12 and b["env_s"] == pytest.approx(12 * 500 * 50_000 / 10_000)
+    results = Path(table.__file__).parent / "results"
+    hopper = results / "env-throughput-hopper-gpu-NVIDIA_H200.json"
+    monkeypatch.setattr(sys, "argv", ["budget.py", str(hopper)])
+    budget.main()
+    out = capsys.readouterr().out
+    (row,) = [line for line in out.splitlines() if line.startswith("| hopper")]
+    assert "16,412 (1000, gpu:NVIDIA H200)" in row and "| 12,000 |" in row
+    assert row.endswith("(upper estimate) |") and "(upper estimate)." in out
