@@ -274,13 +274,14 @@ def select_entries(
     sweeps: Sequence[tuple[Path, dict[str, Any]]],
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """``{task: {algorithm: chosen}}`` over ``sweeps`` (``(path, result)``, command-line
-    order). Where several files have a task's algorithm, the chosen one is complete (not
-    cut by ``--max-minutes``), then scored on the policy's mode (``table_deterministic``,
-    results since issue 15: the released pipeline's evaluation, BC's released schedule),
-    then has the longest ``trained_length`` (what a cut entry did, not what it asked for),
-    then the most runs, then comes last; except that files of one experiment at disjoint
-    dataset sizes (``merge_entries``; the same length, expert and random returns) are joined
-    into one entry, ranked by its runs.
+    order). Where several files have a task's algorithm, the chosen one is scored on the
+    policy's mode (``table_deterministic``, results since issue 15: the released pipeline's
+    evaluation, BC's released schedule), then has the longest ``trained_length`` (what a cut
+    entry did, not what it asked for: a cut 315-iteration entry beats a complete 200), then
+    is complete (not cut by ``--max-minutes``), then has the most runs, then comes last (the
+    order ``best_cells``, the glance tables, ranks cells in); except that files of one
+    experiment at disjoint dataset sizes (``merge_entries``; the same length, expert and
+    random returns) are joined into one entry, ranked by its runs.
     ``chosen`` holds ``entry`` (the algorithm's object), ``path`` (a list of paths where
     joined), ``expert``, ``random``, ``num_seeds`` and ``length``. Tasks are in
     ``TASK_ORDER``, algorithms in file order; a task whose files have no algorithm yet maps
@@ -297,9 +298,9 @@ def select_entries(
             num_seeds=len({run["seed"] for run in entry["runs"]}),
             length=length,
             rank=(
-                bool(entry.get("complete", True)),
                 "table_deterministic" in entry,
                 length,
+                bool(entry.get("complete", True)),
                 len(entry["runs"]),
                 order,
             ),

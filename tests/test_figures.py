@@ -15,6 +15,7 @@ import pytest
 from _scripts import ROOT, load_script
 
 figures = load_script("experiments/figures.py")
+figure_data = load_script("experiments/figure_data.py")
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -116,17 +117,26 @@ def test_select_prefers_more_iterations_then_more_runs_then_later_file(tmp_path)
     assert back["gmmil"]["path"] == files[1] and back["gail"]["path"] == files[0]
 
 
-def test_select_prefers_complete_then_mode_scored_entries(tmp_path):
-    """A complete entry beats one cut by --max-minutes; then one scored on the policy's
-    mode (issue 15: the released evaluation, BC's 1,000 steps) beats a longer one scored on
-    samples only."""
-    old = sweep_result("cartpole", dict(bc=(100, 0.0), fem=(300, 0.0), gtal=(300, 0.0)))
-    new = sweep_result("cartpole", dict(bc=(100, 5.0), fem=(300, 5.0), gtal=(300, 5.0)))
+def test_select_prefers_mode_scored_then_longer_then_complete_entries(tmp_path):
+    """One scored on the policy's mode (issue 15: the released evaluation, BC's 1,000 steps)
+    beats a longer one scored on samples only; then the iterations done win, a cut entry
+    counting what it did (a cut 315 beats a complete 200, a complete 300 a cut 200); at
+    equal length a complete entry beats a cut one. The order of best_cells (the glance
+    tables), so the figure draws the cells the tables show."""
+    old = sweep_result("cartpole", dict(bc=(100, 0.0), fem=(300, 0.0), gtal=(300, 0.0),
+                                        gail=(200, 0.0), gmmil=(300, 0.0)))  # fmt: skip
+    new = sweep_result("cartpole", dict(bc=(100, 5.0), fem=(300, 5.0), gtal=(300, 5.0),
+                                        gail=(500, 5.0), gmmil=(300, 5.0)))  # fmt: skip
     old["algorithms"]["bc"]["config"]["bc"]["steps"] = 5000
     new["algorithms"]["bc"]["config"]["bc"]["steps"] = 1000
-    for entry in new["algorithms"].values():
-        entry["table_deterministic"] = entry["table"]
-    new["algorithms"]["gtal"]["complete"] = False  # cut: the complete old one stays
+    for result in (old, new):
+        for entry in result["algorithms"].values():
+            entry["table_deterministic"] = entry["table"]
+    for name in ("bc", "fem"):
+        del old["algorithms"][name]["table_deterministic"]  # sampled only
+    new["algorithms"]["gtal"].update(complete=False, iterations_done=200)  # 200 < 300 done
+    new["algorithms"]["gail"].update(complete=False, iterations_done=315)  # 315 > 200 done
+    new["algorithms"]["gmmil"]["complete"] = False  # cut at the length the old one did
     files = [
         write(tmp_path / "a" / "cartpole.json", old),
         write(tmp_path / "b" / "cartpole.json", new),
@@ -136,6 +146,11 @@ def test_select_prefers_complete_then_mode_scored_entries(tmp_path):
         assert chosen["bc"]["path"] == files[1]  # mode-scored, though 1,000 < 5,000 steps
         assert chosen["fem"]["path"] == files[1]
         assert chosen["gtal"]["path"] == files[0]
+        assert (chosen["gail"]["path"], chosen["gail"]["length"]) == (files[1], 315)
+        assert chosen["gmmil"]["path"] == files[0]
+        cells = figure_data.best_cells([(f, figures.load_sweep(f)) for f in order])["cartpole"]
+        for name in ("bc", "gtal", "gail", "gmmil"):
+            assert all(c["path"] == chosen[name]["path"] for c in cells[name].values())
 
 
 def test_bc_length_is_its_gradient_steps():
