@@ -17,8 +17,10 @@
 #   bash benchmarks/gpu_queue.sh wait
 #   bash benchmarks/gpu_queue.sh wait
 # After each call, here: `bash benchmarks/gpu_queue.sh keep <files_at>` (a copy in
-# .gpu-back/<time>/, the tars into .gpu/state/): the next hold's `start` unpacks
-# .gpu/state/*.tar.gz and resumes from them.
+# .gpu-back/<time>/, the tars into .gpu/state/ and into benchmarks/results/gpu-queue-state/,
+# which is committed: a new machine starts without .gpu/): the next hold's `start` unpacks
+# .gpu/state/*.tar.gz and resumes from them; `prepare` on a machine without .gpu/state
+# takes the committed copy.
 #
 # start: installs the carried wheels, unpacks the snapshot into $QUEUE_ROOT/src (default
 #        /tmp/queue) and the carried state into $QUEUE_ROOT/work, prints jax's version and
@@ -29,11 +31,13 @@
 # QUEUE_EXPERTS, QUEUE_BENCH (items or families, run in the order named), QUEUE_SWEEPS,
 # QUEUE_PLATEAU, QUEUE_ORDER (the steps and their order, e.g. "sweep bench"),
 # QUEUE_SWEEP_RESERVE_S (seconds a sweep leaves for later steps), QUEUE_PROFILE (gpu | toy: the CPU dry run),
-# QUEUE_GPU_DIR (.gpu), QUEUE_SKIP_WHEELS=1 (no wheels to install: the CPU dry run),
+# QUEUE_GPU_DIR (.gpu), QUEUE_KEPT_STATE (benchmarks/results/gpu-queue-state: keep's committed copy),
+# QUEUE_SKIP_WHEELS=1 (no wheels to install: the CPU dry run),
 # QUEUE_WAIT_FOR=<item> (wait returns once that item is recorded: the dry run's cut).
 set -uo pipefail
 root=${QUEUE_ROOT:-/tmp/queue}
 gpu=${QUEUE_GPU_DIR:-.gpu}
+kept=${QUEUE_KEPT_STATE:-benchmarks/results/gpu-queue-state}  # committed: outlives this machine
 cmd=${1:-}
 
 # What the device lacks and the queue imports (the device tool's KINDS.md lists what it has).
@@ -65,6 +69,11 @@ prepare)
     done
   fi
   mkdir -p "$gpu/state"
+  # A new machine has no .gpu/state: the copy `keep` committed (the state of the last hold
+  # that came back) is where the queue resumes from
+  if ! ls "$gpu"/state/*.tar.gz >/dev/null 2>&1 && ls "$kept"/*.tar.gz >/dev/null 2>&1; then
+    cp "$kept"/*.tar.gz "$gpu/state/" && echo "state from $kept (committed)"
+  fi
   case "$(realpath "$gpu")/" in  # inside the repo it must be ignored (it travels by carry)
     "$(git rev-parse --show-toplevel)"/*)
       git check-ignore -q "$gpu/src.tar.gz" || { echo "$gpu is not ignored by git" >&2; exit 1; } ;;
@@ -172,10 +181,10 @@ keep)  # here, after each call: keep <files_at> in .gpu-back/<time>/, its tars a
   set -e
   src=${2:?usage: $0 keep FILES_AT}
   back=.gpu-back/$(date -u +%Y%m%d-%H%M%S)
-  mkdir -p "$back" "$gpu/state"
+  mkdir -p "$back" "$gpu/state" "$kept"
   cp -r "$src"/. "$back"/
-  for f in "$src"/*.tar.gz; do [ -f "$f" ] && cp "$f" "$gpu/state/"; done
-  echo "kept in $back: $(ls "$back" | tr '\n' ' ')"
+  for f in "$src"/*.tar.gz; do [ -f "$f" ] && cp "$f" "$gpu/state/" && cp "$f" "$kept/"; done
+  echo "kept in $back: $(ls "$back" | tr '\n' ' '); the state also in $kept (commit it)"
   du -sh "$gpu" .whl
   ;;
 unpack)  # here: the experts that came back go into the package only where they beat it

@@ -71,7 +71,7 @@ def test_queue_dry_run_start_wait_cut_resume(tmp_path):
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
     env = dict(
         os.environ, PATH=path, QUEUE_PROFILE="toy", QUEUE_SKIP_WHEELS="1",
-        QUEUE_GPU_DIR=str(gpu), QUEUE_TOY_ALGOS="bc",
+        QUEUE_GPU_DIR=str(gpu), QUEUE_KEPT_STATE=str(tmp_path / "kept"), QUEUE_TOY_ALGOS="bc",
         QUEUE_TOY_BENCH=os.environ.get("QUEUE_TOY_BENCH", "witness"),
         QUEUE_WAIT_S="500", JAX_PLATFORMS="cpu",
     )  # fmt: skip
@@ -147,7 +147,8 @@ def test_queue_order_runs_the_named_steps_in_that_order(tmp_path):
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
     env = dict(
         os.environ, PATH=path, QUEUE_PROFILE="toy", QUEUE_SKIP_WHEELS="1",
-        QUEUE_GPU_DIR=str(gpu), QUEUE_TOY_ALGOS="bc", QUEUE_WAIT_S="400", JAX_PLATFORMS="cpu",
+        QUEUE_GPU_DIR=str(gpu), QUEUE_KEPT_STATE=str(tmp_path / "kept"), QUEUE_TOY_ALGOS="bc",
+        QUEUE_WAIT_S="400", JAX_PLATFORMS="cpu",
     )  # fmt: skip
     env.pop("GMMIL_COMMIT", None)
     _sh("prepare", env, "--overlay", *OVERLAY)
@@ -176,7 +177,8 @@ def test_snapshot_leaves_the_experts_to_the_tree_and_start_checks_them(tmp_path)
     snapshot holds their checksums, and `start` refuses a tree whose experts differ."""
     gpu = tmp_path / "gpu"
     (gpu / "state").mkdir(parents=True)
-    env = dict(os.environ, QUEUE_GPU_DIR=str(gpu), QUEUE_SKIP_WHEELS="1")
+    env = dict(os.environ, QUEUE_GPU_DIR=str(gpu), QUEUE_SKIP_WHEELS="1",
+               QUEUE_KEPT_STATE=str(tmp_path / "kept"))  # fmt: skip
     _sh("prepare", env)
     members = _members(gpu / "src.tar.gz")
     assert "gmmil_jax/experts/__main__.py" in members  # the code stays in the snapshot
@@ -197,6 +199,35 @@ def test_snapshot_leaves_the_experts_to_the_tree_and_start_checks_them(tmp_path)
 
 
 @pytest.mark.skipif(not _git_ok(), reason="needs the repository's git history (git archive)")
+def test_keep_commits_the_state_and_a_new_machine_prepares_from_it(tmp_path):
+    """`keep` puts what a call brought back into .gpu/state and into the committed folder;
+    `prepare` on a machine without .gpu/ (session 27 began on one) takes the committed copy,
+    and a .gpu/state of its own wins over it."""
+    files_at = tmp_path / "files_at"
+    files_at.mkdir()
+    piece = tmp_path / "piece"
+    (piece / "bench" / "done").mkdir(parents=True)
+    (piece / "bench" / "done" / "witness").write_text("{}")
+    with tarfile.open(files_at / "bench.tar.gz", "w:gz") as tar:
+        tar.add(piece / "bench", arcname="bench")
+    (files_at / "queue.log").write_text("queue done\n")
+    kept, old_gpu, new_gpu = tmp_path / "kept", tmp_path / "gpu-old", tmp_path / "gpu-new"
+    env = dict(os.environ, QUEUE_SKIP_WHEELS="1", QUEUE_KEPT_STATE=str(kept))
+    log = _sh("keep", dict(env, QUEUE_GPU_DIR=str(old_gpu)), str(files_at))
+    back = REPO / log.split("kept in ")[1].split(":")[0]  # keep's copy, in the ignored .gpu-back/
+    assert (back / "queue.log").is_file()
+    shutil.rmtree(back)
+    assert sorted(p.name for p in kept.iterdir()) == ["bench.tar.gz"]  # the tars only
+    assert (old_gpu / "state" / "bench.tar.gz").is_file()
+    out = _sh("prepare", dict(env, QUEUE_GPU_DIR=str(new_gpu)))
+    assert f"state from {kept} (committed)" in out
+    assert "bench/done/witness" in _members(new_gpu / "state" / "bench.tar.gz")
+    (kept / "sweep.tar.gz").write_bytes((kept / "bench.tar.gz").read_bytes())
+    out = _sh("prepare", dict(env, QUEUE_GPU_DIR=str(new_gpu)))  # its own state: kept as is
+    assert "(committed)" not in out and not (new_gpu / "state" / "sweep.tar.gz").exists()
+
+
+@pytest.mark.skipif(not _git_ok(), reason="needs the repository's git history (git archive)")
 def test_prepare_refuses_a_wheel_folder_without_a_wheel_the_queue_imports(tmp_path):
     """A start spent on a device without mujoco-mjx would be a start lost: `prepare` (the
     real one, wheels checked) names the first missing wheel and writes no snapshot."""
@@ -205,7 +236,8 @@ def test_prepare_refuses_a_wheel_folder_without_a_wheel_the_queue_imports(tmp_pa
     shutil.copy2(SCRIPT, repo / "benchmarks" / "gpu_queue.sh")  # this version of it
     (repo / ".whl").mkdir()
     (repo / ".whl" / "mujoco-3.17.0-cp312-cp312-manylinux_2_28_x86_64.whl").write_bytes(b"")
-    env = dict(os.environ, QUEUE_GPU_DIR=str(tmp_path / "gpu"))
+    env = dict(os.environ, QUEUE_GPU_DIR=str(tmp_path / "gpu"),
+               QUEUE_KEPT_STATE=str(tmp_path / "kept"))  # fmt: skip
     env.pop("QUEUE_SKIP_WHEELS", None)
     out = subprocess.run(
         ["bash", "benchmarks/gpu_queue.sh", "prepare"], cwd=repo, env=env, capture_output=True,
