@@ -133,7 +133,9 @@ def main() -> None:
             f"| {(b['env_s'] + b['witness_s']) / 60:.1f} min "
             f"| {b['total_s'] / 60:.0f} min ({kind}) |"
         )
-    print(f"\nAll measured tasks: {grand / 3600:.1f} device-hours ({' and '.join(sorted(kinds))}).")
+    if kinds:
+        kind = " and ".join(sorted(kinds))
+        print(f"\nAll measured tasks: {grand / 3600:.1f} device-hours ({kind}).")
 
 
 if __name__ == "__main__":
