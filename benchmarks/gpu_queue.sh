@@ -185,7 +185,7 @@ keep)  # here, after each call: keep <files_at> in .gpu-back/<time>/, its tars a
   cp -r "$src"/. "$back"/
   for f in "$src"/*.tar.gz; do [ -f "$f" ] && cp "$f" "$gpu/state/" && cp "$f" "$kept/"; done
   echo "kept in $back: $(ls "$back" | tr '\n' ' '); the state also in $kept (commit it)"
-  du -sh "$gpu" .whl
+  du -sh "$gpu" $( [ -d .whl ] && echo .whl )  # .whl: absent on CI
   ;;
 unpack)  # here: the experts that came back go into the package only where they beat it
   set -e
