@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _scripts import load_script
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 
@@ -181,9 +182,7 @@ def test_budget_says_when_its_rate_was_measured_below_the_sweeps_batch(capsys, m
     """experiments/budget.py on the committed hopper GPU file (1,000 environments): a 12-run
     sweep steps 12,000 at once, so its row is an upper estimate; measured at the sweep's
     batch or above, a floor. The env part is R · iterations · 50,000 / rate."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
-    import budget
-
+    budget = load_script("experiments/budget.py")
     assert budget.bound(1000, 12) == "upper estimate"
     assert budget.bound(12_000, 12) == budget.bound(16_000, 12) == "floor"
     b = budget.budget("hopper", 10_000.0, None, seeds=3)
