@@ -270,6 +270,15 @@ def merge_entries(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any] | None
     return merged
 
 
+def quality_rank(
+    on_mode: bool, length: float, complete: bool, runs: int, order: int
+) -> tuple[bool, float, bool, int, int]:
+    """The sort key both ``select_entries`` (figures) and ``best_cells`` (tables) rank by,
+    larger is better: scored on the policy's mode, then the iterations done, then complete
+    (not cut by ``--max-minutes``), then the most runs (or seeds), then the later file."""
+    return (on_mode, length, complete, runs, order)
+
+
 def select_entries(
     sweeps: Sequence[tuple[Path, dict[str, Any]]],
 ) -> dict[str, dict[str, dict[str, Any]]]:
@@ -297,7 +306,7 @@ def select_entries(
             random=float(result["random_return"]),
             num_seeds=len({run["seed"] for run in entry["runs"]}),
             length=length,
-            rank=(
+            rank=quality_rank(
                 "table_deterministic" in entry,
                 length,
                 bool(entry.get("complete", True)),
@@ -347,7 +356,7 @@ def best_cells(
             for size, value in table.items():
                 n = int(float(size))
                 seeds = len({r["seed"] for r in entry["runs"] if r["num_trajs"] == n})
-                rank = (scoring == "mode", length, complete, seeds, order)
+                rank = quality_rank(scoring == "mode", length, complete, seeds, order)
                 if n in cells and cells[n]["rank"] >= rank:
                     continue
                 cells[n] = dict(
