@@ -82,7 +82,7 @@ def build_task(
         return jax.lax.scan(step, state, jax.random.split(key, length))
 
     frame_skip = raw_task.frame_skip
-    state = env.reset(jax.random.PRNGKey(0))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))  # eager: ~74 s on a GPU (ant)
     key = jax.random.PRNGKey(1)
     opt = raw_task.mj_model.opt
     common = dict(

@@ -270,8 +270,9 @@ class Queue:
         if self.expert_return(self.src / "gmmil_jax" / "experts" / task) is None:
             self.record(item, "no expert", time.time())
             return
-        if self.left() < 120:
-            self.record(item, "no time", time.time())
+        need = self.p.get("sweep_min_s", 120)
+        if self.left() < need:  # too little to compile, train a first chunk and write it
+            self.record(item, f"no time (needs {need:.0f} s)", time.time())
             return
         t = time.time()
         out = self.work / group / key

@@ -40,18 +40,24 @@ def profile(name: str, work: Path) -> dict:
             # 200 s, and the profile and trainer items at 200 and 240 s, all with nothing
             # written (session 25). So: the trainer's batch only (4 scans), longer limits, and
             # scripts that print each compile and write after each measurement.
+            # Session 28 (H100): ant's item took 244 s, ~74 of them an eager reset before its
+            # first compile (now jitted); humanoid's was cut at 300 s after 121 s of compiles,
+            # its faithful scans still to time (so 20 steps, not 50); throughput.hopper was cut
+            # at 300 s inside its first row (rollout 112 s, then the trainer's init and chunk).
             bench=[
-                *((f"env-throughput.{task}", 300, ["benchmarks/env_throughput.py", "--env", task,
-                   "--num-envs", "1000", "--length", "50", "--physics", "faithful",
-                   "fast", "--out", str(bench / "env" / task)]) for task in MUJOCO),
+                *((f"env-throughput.{task}", 420 if task == "humanoid" else 300,
+                   ["benchmarks/env_throughput.py", "--env", task, "--num-envs", "1000",
+                    "--length", "20" if task == "humanoid" else "50", "--physics", "faithful",
+                    "fast", "--out", str(bench / "env" / task)]) for task in MUJOCO),
                 ("witness", 120, ["benchmarks/witness.py", "--m", "12000", "--block", "2048",
                  "4096", "8192", "--rff-features", "1024", "--out", str(bench)]),
                 ("witness-d14", 60, ["benchmarks/witness.py", "--m", "1250", "--d", "14",
                  "--block", "2048", "8192", "--rff-features", "1024", "--out",
                  str(bench / "d14")]),
-                *((f"throughput.{task}", 300, ["benchmarks/throughput.py", "--env", task,
-                   "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "5",
-                   "--out", str(bench / "trainer" / task)]) for task in ("hopper", "humanoid")),
+                *((f"throughput.{task}", 540, ["benchmarks/throughput.py", "--env", task,
+                   "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "2",
+                   "--repeats", "2", "--out", str(bench / "trainer" / task)])
+                  for task in ("hopper", "humanoid")),
                 *((f"profile-{algo}.{task}", 360, ["benchmarks/profile_iteration.py", "--env",
                    task, "--algo", algo, "--out", str(bench / f"profile-{algo}" / task)])
                   for algo in ("gmmil", "gail") for task in ("hopper", "humanoid")),
@@ -64,6 +70,9 @@ def profile(name: str, work: Path) -> dict:
             ).split(),
             # light checkpoints: a 12-run MuJoCo sweep's full one (19 MiB packed, mostly the
             # environments) cannot come back, so a sweep cut at a hold's end restarted from 0
+            # session 28: hopper's 12-run sweep given 223 s was killed before its first
+            # 25-iteration chunk ended (session 23, H200: init and compile ~64 s, a chunk 214 s)
+            sweep_min_s=420,
             sweep_args=[
                 "--seeds", "3", "--light-checkpoints",
                 "--plateau", *os.environ.get("QUEUE_PLATEAU", "5 0.02").split(),

@@ -32,7 +32,7 @@ def bench_rollout(task: str, num_envs: int, length: int, repeats: int) -> dict:
     policy = make_policy(spec.obs_dim, spec.action_dim, spec.discrete)
     params = policy.init(jax.random.PRNGKey(0))
     stats = ObsStats.identity(spec.obs_dim)
-    state = env.reset(jax.random.PRNGKey(1))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(1))  # eager: op by op, slow
     fn = jax.jit(lambda s, k: rollout(env, policy, params, stats, s, k, length))
     t = time.perf_counter()
     fn.lower(state, jax.random.PRNGKey(2)).compile()

@@ -305,3 +305,21 @@ def test_bench_items_run_in_the_order_queue_bench_names_them():
                      "witness"]  # fmt: skip
     assert [i[0] for i in in_order(items, None)] == [i[0] for i in items]
     assert in_order(items, ["peer"]) == []
+
+
+def test_a_sweep_is_not_started_with_less_time_than_its_first_chunk_needs(tmp_path, monkeypatch):
+    """Session 28: hopper's sweep was started with 223 s left and killed before its first
+    chunk ended, so the hold's last minutes wrote nothing; the GPU profile now keeps it for
+    a hold with ``sweep_min_s`` left and says so."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from gpu_queue import Queue
+
+    monkeypatch.setenv("QUEUE_PROFILE", "gpu")
+    monkeypatch.setenv("QUEUE_BUDGET_S", "300")
+    q = Queue(tmp_path)
+    (tmp_path / "work").mkdir()
+    q.expert_return = lambda folder: 3000.0
+    q.call = lambda *a, **k: pytest.fail("a sweep started with too little time")
+    q.sweep("sweep:hopper", "sweep", "hopper", [])
+    assert q.p["sweep_min_s"] > 300
+    assert q.status["items"][-1]["state"] == f"no time (needs {q.p['sweep_min_s']:.0f} s)"
