@@ -237,6 +237,8 @@ PER_RUN_KEYS = (
     "eval_curve_deterministic",
     "train_return_curve",
     "mmd2_curve",
+    "disc_loss_curve",
+    "disc_accuracy_curve",
     "policy_std_curve",
 )
 """An entry's lists with one row per run, in ``runs`` order."""

@@ -253,8 +253,8 @@ def main() -> None:
                 )
             # [R, iterations]; None where no episode ended
             entry["train_return_curve"] = json_rows(res["train_return"])
-            if res["mmd2"] is not None:
-                entry["mmd2_curve"] = res["mmd2"].tolist()
+            for metric, curve in res["cost_curves"].items():  # mmd2, disc_accuracy, …
+                entry[f"{metric}_curve"] = json_rows(curve)
             if res["policy_std"] is not None:  # a Gaussian policy's σ at each evaluation
                 entry["policy_std_curve"] = json_rows(res["policy_std"])
         result["algorithms"][name] = entry

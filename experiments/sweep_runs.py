@@ -60,6 +60,24 @@ def std_curve(curves: dict[str, list]) -> np.ndarray | None:
     return np.stack([np.full(len(rows[0]), np.nan)] * missing + list(rows), axis=1)
 
 
+COST_CURVES = ("mmd2", "disc_loss", "disc_accuracy")
+"""The cost learner's metrics kept for every iteration, ``[R, K]`` a chunk: GMMIL's MMD²
+(of the batch as sampled), GAIL's discriminator loss and accuracy (after its update on the
+batch: the fraction of policy and expert pairs it classifies right, ½ each)."""
+
+
+def metric_curve(curves: dict[str, list], name: str) -> np.ndarray | None:
+    """``[R, iterations]`` of the per-iteration metric ``name``, NaN at the front for the
+    chunks made before it was recorded (a sweep resumed from older curves); None where it
+    never was (the cost learner has no such metric)."""
+    rows = curves.get(name) or []
+    if not rows:
+        return None
+    chunks = curves["train_return"]
+    pad = [np.full(np.shape(c), np.nan) for c in chunks[: len(chunks) - len(rows)]]
+    return np.concatenate(pad + [np.asarray(r, dtype=float) for r in rows], axis=1)
+
+
 def stacked_expert(task: str, sizes: list[int], seeds: list[int], subsample: int):
     """ExpertData ``[R, M, …]`` for runs (size, seed), R = len(sizes)·len(seeds)."""
     demos = experts.load_demos(task)
@@ -91,7 +109,7 @@ class SweepBook:
     """The sweep's hook and its books: per-chunk curves, the log line, the checkpoint and
     ``curves.json`` in ``checkpoint_dir`` (resumed from there), the plateau stop.
 
-    ``curves``: ``train_return`` and ``mmd2`` ``[R, K]`` a chunk, ``eval_return``,
+    ``curves``: ``train_return`` and the ``COST_CURVES`` ``[R, K]`` a chunk, ``eval_return``,
     ``eval_return_deterministic`` and ``policy_std`` (a Gaussian policy's) ``[R]`` an
     evaluation, ``eval_iteration`` its iteration.
     """
@@ -105,7 +123,7 @@ class SweepBook:
         self.light = light  # checkpoints without the environments' state (light_part)
         names = (
             "train_return",
-            "mmd2",
+            *COST_CURVES,
             "eval_return",
             "eval_return_deterministic",
             "policy_std",
@@ -134,6 +152,8 @@ class SweepBook:
         # curves saved before the mode was evaluated: NaN for those chunks
         curves.setdefault("eval_return_deterministic", [])
         curves.setdefault("policy_std", [])  # older curves: NaN before (std_curve)
+        for name in COST_CURVES:  # older curves: NaN before (metric_curve)
+            curves.setdefault(name, [])
         missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
         nan = np.full(num_runs, np.nan)
         curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
@@ -146,8 +166,9 @@ class SweepBook:
         """Curves, the log line, the checkpoint and curves.json; True once plateaued."""
         curves = self.curves
         curves["train_return"].append(p.metrics["train_return"])
-        if "mmd2" in p.metrics:
-            curves["mmd2"].append(p.metrics["mmd2"])
+        for name in COST_CURVES:
+            if name in p.metrics:
+                curves[name].append(p.metrics[name])
         curves["eval_return"].append(p.eval_returns.mean(axis=1))
         curves["eval_return_deterministic"].append(p.eval_returns_deterministic.mean(axis=1))
         curves["eval_iteration"].append(p.iteration)
@@ -196,7 +217,9 @@ class SweepBook:
             final_returns=np.asarray(ret),
             final_returns_deterministic=np.asarray(ret_det),
             train_return=np.concatenate(curves["train_return"], axis=1),
-            mmd2=np.concatenate(curves["mmd2"], axis=1) if curves["mmd2"] else None,
+            cost_curves={
+                name: c for name in COST_CURVES if (c := metric_curve(curves, name)) is not None
+            },
             eval_curve=np.stack(curves["eval_return"], axis=1),
             eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
             eval_iteration=curves["eval_iteration"],

@@ -249,3 +249,35 @@ def test_a_gaussian_sweep_records_its_policy_std_and_resumes_it(tmp_path, monkey
     std = np.array(done["policy_std_curve"], dtype=float)
     assert done["complete"] and std.shape == (2, 2) and np.all((std > 0.5) & (std < 1.5))
     np.testing.assert_allclose(std[:, 0], saved["policy_std"][0], rtol=1e-6)
+
+
+def test_metric_curve_pads_chunks_made_before_it_was_recorded():
+    sweep_runs = load_script("experiments/sweep_runs.py")
+    curves = dict(train_return=[np.zeros((2, 3)), np.zeros((2, 2))])
+    curves["disc_accuracy"] = [np.ones((2, 2))]  # recorded from the second chunk on
+    curve = sweep_runs.metric_curve(curves, "disc_accuracy")
+    assert curve.shape == (2, 5) and np.isnan(curve[:, :3]).all() and (curve[:, 3:] == 1).all()
+    assert sweep_runs.metric_curve(curves, "mmd2") is None
+
+
+def test_a_gail_sweep_records_its_discriminator_and_resumes_it(tmp_path, monkeypatch):
+    """GAIL's discriminator loss and accuracy per run and iteration in the sweep's JSON;
+    a sweep cut with curves saved before they were kept resumes with None for that chunk."""
+    ckpt = tmp_path / "ckpt"
+    gail = ["--algos", "gail", "--checkpoint-dir", str(ckpt)]
+    _run(monkeypatch, tmp_path / "out", *gail, "--max-minutes", "1e-4")
+    saved_path = ckpt / "cartpole-gail" / "curves.json"
+    saved = json.loads(saved_path.read_text())
+    assert np.shape(saved["curves"]["disc_accuracy"]) == (1, 2, 2)  # [chunks, R, K]
+    for name in ("disc_accuracy", "disc_loss"):  # as a sweep of an older version saved it
+        del saved["curves"][name]
+    saved_path.write_text(json.dumps(saved))
+    entry = _run(monkeypatch, tmp_path / "out", *gail)["algorithms"]["gail"]
+    assert entry["complete"] and "mmd2_curve" not in entry
+    for name in ("disc_accuracy_curve", "disc_loss_curve"):
+        curve = np.array(entry[name], dtype=float)  # None → NaN
+        assert curve.shape == (2, 4), name
+        assert np.isnan(curve[:, :2]).all() and np.isfinite(curve[:, 2:]).all(), name
+    acc = np.array(entry["disc_accuracy_curve"], dtype=float)[:, 2:]
+    assert ((acc >= 0) & (acc <= 1)).all()
+    assert (np.array(entry["disc_loss_curve"], dtype=float)[:, 2:] > 0).all()
