@@ -133,20 +133,21 @@ def not_run(ax: plt.Axes, what: str = "") -> None:
 
 
 def missing(ax: plt.Axes, names: Sequence[str]) -> None:
-    """Name, at the right of a panel that has some data, the algorithms it lacks (mid-height:
-    learners sit near 1 or, early in training, near 0)."""
+    """Name the algorithms a panel with some data lacks, in a line between its title and its
+    frame (inside the frame it covered curves wherever it sat: mid-height is where GAIL's
+    and BC's published rows cross)."""
     if names:
         ax.text(
-            0.98,
-            0.45,
+            0.5,
+            1.01,
             f"{NOT_RUN}: " + ", ".join(label_of(n) for n in names),
-            ha="right",
-            va="center",
+            ha="center",
+            va="bottom",
             color="0.35",
-            fontsize=7.5,
+            fontsize=7,
             transform=ax.transAxes,
-            bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1.5),
         )
+        ax.set_title(ax.get_title(), fontsize=ax.title.get_fontsize(), pad=13)
 
 
 def panel_axes(ax: plt.Axes, title: str, xlabel: str, ylabel: str) -> None:
