@@ -270,7 +270,7 @@ class Queue:
         if self.expert_return(self.src / "gmmil_jax" / "experts" / task) is None:
             self.record(item, "no expert", time.time())
             return
-        need = self.p.get("sweep_min_s", 120)
+        need = self.p["sweep_min_s"]
         if self.left() < need:  # too little to compile, train a first chunk and write it
             self.record(item, f"no time (needs {need:.0f} s)", time.time())
             return

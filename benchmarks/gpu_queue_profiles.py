@@ -117,6 +117,7 @@ def profile(name: str, work: Path) -> dict:
             ],  # fmt: skip
             bench_steps=bench_steps.split(),
             sweep_tasks=["cartpole"],
+            sweep_min_s=120,
             sweep_args=["--seeds", "1", "--sizes", "1", "--iterations", "2", "--chunk-size",
                         "1", "--light-checkpoints", *small, "--algos", *algos],  # fmt: skip
             classic=(["cartpole"], ["--seeds", "1", "--sizes", "1", "--iterations", "2",

@@ -49,15 +49,25 @@ def policy_std(policy_params) -> np.ndarray | None:
     return np.exp(np.asarray(log_std, dtype=np.float64)).mean(axis=-1)
 
 
-def std_curve(curves: dict[str, list]) -> np.ndarray | None:
-    """``[R, evaluations]`` of the ``policy_std`` recorded at each evaluation, NaN at the
-    front for evaluations made before it was recorded (a sweep resumed from older curves);
-    None where none was (a categorical policy)."""
-    rows = curves.get("policy_std") or []
+def padded_curve(rows: list, reference: list) -> np.ndarray | None:
+    """``[R, T]``: the recorded ``rows`` (each ``[R]`` or ``[R, K]``) side by side, NaN at the
+    front for the entries of ``reference`` (the same layout, recorded all along) made before
+    they were (a sweep resumed from older curves); None where none were."""
     if not rows:
         return None
-    missing = len(curves["eval_return"]) - len(rows)
-    return np.stack([np.full(len(rows[0]), np.nan)] * missing + list(rows), axis=1)
+
+    def columns(a):
+        a = np.asarray(a, dtype=float)
+        return a.reshape(a.shape[0], -1)
+
+    pad = [np.full_like(columns(r), np.nan) for r in reference[: len(reference) - len(rows)]]
+    return np.concatenate(pad + [columns(r) for r in rows], axis=1)
+
+
+def std_curve(curves: dict[str, list]) -> np.ndarray | None:
+    """``[R, evaluations]`` of the ``policy_std`` recorded at each evaluation (NaN before it
+    was recorded); None where none was (a categorical policy)."""
+    return padded_curve(curves.get("policy_std") or [], curves["eval_return"])
 
 
 COST_CURVES = ("mmd2", "disc_loss", "disc_accuracy")
@@ -67,15 +77,9 @@ batch: the fraction of policy and expert pairs it classifies right, ½ each)."""
 
 
 def metric_curve(curves: dict[str, list], name: str) -> np.ndarray | None:
-    """``[R, iterations]`` of the per-iteration metric ``name``, NaN at the front for the
-    chunks made before it was recorded (a sweep resumed from older curves); None where it
-    never was (the cost learner has no such metric)."""
-    rows = curves.get(name) or []
-    if not rows:
-        return None
-    chunks = curves["train_return"]
-    pad = [np.full(np.shape(c), np.nan) for c in chunks[: len(chunks) - len(rows)]]
-    return np.concatenate(pad + [np.asarray(r, dtype=float) for r in rows], axis=1)
+    """``[R, iterations]`` of the per-iteration metric ``name`` (NaN for the chunks before it
+    was recorded); None where it never was (the cost learner has no such metric)."""
+    return padded_curve(curves.get(name) or [], curves["train_return"])
 
 
 def stacked_expert(task: str, sizes: list[int], seeds: list[int], subsample: int):
