@@ -251,6 +251,7 @@ class Queue:
         # Issue 19.4: each item's device minutes from what was measured (a CPU script).
         files = sorted(map(str, self.work.glob("bench/env-throughput-*.json")))
         files += sorted(map(str, self.work.glob("bench/env/*/env-throughput-*.json")))
+        files += sorted(map(str, self.work.glob("bench/trainer/*/throughput-*.json")))
         files += sorted(map(str, self.work.glob("bench/witness-*.json")))
         both = any("env-throughput" in f for f in files) and any("witness" in f for f in files)
         if both and not self.done_marker("bench", "budget").exists():

@@ -1,16 +1,20 @@
 """Device-time budget of the paper's reproduction, from measured throughput.
 
-    python experiments/budget.py benchmarks/results/env-throughput-gpu-*.json \
-        benchmarks/results/witness-gpu-*.json
+    python experiments/budget.py benchmarks/results/env-throughput-*-gpu-*.json \
+        benchmarks/results/throughput-*-gpu-*.json benchmarks/results/witness-gpu-*.json
 
 Per task, one algorithm's sweep trains R = sizes × seeds runs of ``iterations`` ×
 50,000 env steps (hyperparameters.md). Its time is estimated as
 
-    env   = R · iterations · 50,000 / (env steps/s at the largest measured batch)
+    env   = R · iterations · 50,000 / (the fastest measured env steps/s)
     witness (GMMIL only) = R · iterations · N(N+M) / (kernel pairs/s measured)
 
 with N = 50,000 policy pairs and M = the largest dataset's subsampled expert pairs.
-TRPO, GAE and value fits are not in it (the profile shows their share); the witness rate
+The rate is the faster of the bare env loop (``env_throughput.py``) and, where measured, the
+whole training iteration (``throughput.py``: rollout, GAE, TRPO and value fit, no cost
+learner), whose larger batches come closer to a sweep's; each row names its source. Where
+only the env loop is measured, TRPO, GAE and value fits are not in it (on hopper they cost
+5% of an iteration: 0.95 of the rollout alone at 1,000 and 4,000 envs); the witness rate
 is the slowest measured (humanoid's 393 dimensions), which overstates it for smaller tasks.
 A sweep steps R × 1,000 environments at once: where the rate was measured at a smaller
 batch (a GPU not yet full), the sweep runs faster than that rate and the row is an upper
@@ -46,17 +50,20 @@ ENVS_PER_RUN = 1_000  # the protocol's 50,000 steps per iteration as 1,000 envs 
 OTHERS_FULL = 4
 
 
-def steps_per_s(files: list[dict]) -> dict[str, tuple[int, float, str]]:
-    """Best measured (batch, ours steps/s, device) per task."""
-    best: dict[str, tuple[int, float, str]] = {}
+def steps_per_s(files: list[dict]) -> dict[str, tuple[int, float, str, str]]:
+    """Fastest measured (batch, steps/s, device, source) per task, where source is ``env``
+    (our task wrapper's bare loop, ``env_throughput.py``) or ``iteration`` (a whole
+    training iteration, ``throughput.py``)."""
+    best: dict[str, tuple[int, float, str, str]] = {}
     for f in files:
         for r in env_results(f):
-            if "ours" not in r:
-                continue
-            prev = best.get(r["task"])
-            if prev is None or r["ours"]["steps_per_s"] > prev[1]:
-                device = f["environment"]["device"]
-                best[r["task"]] = (r["num_envs"], r["ours"]["steps_per_s"], device)
+            rates = [(src, r[key]["steps_per_s"]) for src, key in
+                     (("env", "ours"), ("iteration", "iteration")) if key in r]
+            for source, rate in rates:
+                prev = best.get(r["task"])
+                if prev is None or rate > prev[1]:
+                    device = f["environment"]["device"]
+                    best[r["task"]] = (r["num_envs"], rate, device, source)
     return best
 
 
@@ -100,7 +107,7 @@ def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("files", nargs="+", help="env-throughput and witness JSON files")
+    p.add_argument("files", nargs="+", help="env-throughput, throughput and witness JSON files")
     p.add_argument("--seeds", type=int, default=3)
     args = p.parse_args()
     loaded = [json.loads(Path(f).read_text()) for f in args.files]
@@ -112,7 +119,8 @@ def main() -> None:
         else "witness: not measured (GMMIL column blank)"
     )
     print(
-        "\n| task | runs | env steps per algorithm | env steps/s (batch, device) | sweep batch "
+        "\n| task | runs | env steps per algorithm | env steps/s (source, batch, device) "
+        "| sweep batch "
         "| GMMIL env + witness | whole task sweep |"
     )
     print("|---|---|---|---|---|---|---|")
@@ -122,14 +130,14 @@ def main() -> None:
         if task not in env:
             print(f"| {task} | – | – | not measured | – | – | – |")
             continue
-        batch, rate, device = env[task]
+        batch, rate, device, source = env[task]
         b = budget(task, rate, wit, args.seeds)
         kind = bound(batch, b["runs"])
         kinds.add(kind)
         grand += b["total_s"]
         print(
             f"| {task} | {b['runs']} | {b['env_steps'] / 1e6:.0f}M "
-            f"| {rate:,.0f} ({batch}, {device}) | {b['runs'] * ENVS_PER_RUN:,} "
+            f"| {rate:,.0f} ({source}, {batch}, {device}) | {b['runs'] * ENVS_PER_RUN:,} "
             f"| {(b['env_s'] + b['witness_s']) / 60:.1f} min "
             f"| {b['total_s'] / 60:.0f} min ({kind}) |"
         )

@@ -193,5 +193,25 @@ def test_budget_says_when_its_rate_was_measured_below_the_sweeps_batch(capsys, m
     budget.main()
     out = capsys.readouterr().out
     (row,) = [line for line in out.splitlines() if line.startswith("| hopper")]
-    assert "16,412 (1000, gpu:NVIDIA H200)" in row and "| 12,000 |" in row
+    assert "16,412 (env, 1000, gpu:NVIDIA H200)" in row and "| 12,000 |" in row
     assert row.endswith("(upper estimate) |") and "(upper estimate)." in out
+
+
+def test_budget_takes_the_trainers_iteration_rate_where_it_is_faster(capsys, monkeypatch):
+    """With hopper's whole-iteration file beside its env file (H200: 47,935 steps/s at 4,000
+    environments against the env loop's 16,412 at 1,000) the budget uses the iteration's rate
+    and says so; the env file alone keeps the env rate (test above)."""
+    budget = load_script("experiments/budget.py")
+    results = Path(table.__file__).parent / "results"
+    files = [results / "env-throughput-hopper-gpu-NVIDIA_H200.json",
+             results / "throughput-hopper-gpu-NVIDIA_H200.json"]
+    docs = [json.loads(f.read_text()) for f in files]
+    batch, rate, device, source = budget.steps_per_s(docs)["hopper"]
+    iteration = max(r["iteration"]["steps_per_s"] for r in docs[1]["results"])
+    assert (batch, source, rate) == (4000, "iteration", iteration) and rate > 40_000
+    monkeypatch.setattr(sys, "argv", ["budget.py", *map(str, files)])
+    budget.main()
+    (row,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| hopper")]
+    assert f"{iteration:,.0f} (iteration, 4000, gpu:NVIDIA H200)" in row
+    env_only = budget.budget("hopper", 16_412.0, None, seeds=3)["env_s"]
+    assert budget.budget("hopper", iteration, None, seeds=3)["env_s"] < env_only / 2
