@@ -44,6 +44,10 @@ def profile(name: str, work: Path) -> dict:
             # first compile (now jitted); humanoid's was cut at 300 s after 121 s of compiles,
             # its faithful scans still to time (so 20 steps, not 50); throughput.hopper was cut
             # at 300 s inside its first row (rollout 112 s, then the trainer's init and chunk).
+            # Session 29 (H200): profile-gmmil.humanoid was cut at 360 s after generating its
+            # 240 demonstrations (190 s, ~0.4 GB, too large to carry) and the trainer's init
+            # (103 s); throughput.humanoid at the 408 s the budget left it (rollout 106 s).
+            # Humanoid's profiles get 600 s; the demonstrations are cached for later items.
             bench=[
                 *((f"env-throughput.{task}", 420 if task == "humanoid" else 300,
                    ["benchmarks/env_throughput.py", "--env", task, "--num-envs", "1000",
@@ -58,7 +62,8 @@ def profile(name: str, work: Path) -> dict:
                    "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "2",
                    "--repeats", "2", "--out", str(bench / "trainer" / task)])
                   for task in ("hopper", "humanoid")),
-                *((f"profile-{algo}.{task}", 360, ["benchmarks/profile_iteration.py", "--env",
+                *((f"profile-{algo}.{task}", 600 if task == "humanoid" else 360,
+                   ["benchmarks/profile_iteration.py", "--env",
                    task, "--algo", algo, "--out", str(bench / f"profile-{algo}" / task)])
                   for algo in ("gmmil", "gail") for task in ("hopper", "humanoid")),
             ],  # fmt: skip
