@@ -66,10 +66,16 @@ def profile(name: str, work: Path) -> dict:
                    ["benchmarks/profile_iteration.py", "--env",
                    task, "--algo", algo, "--out", str(bench / f"profile-{algo}" / task)])
                   for algo in ("gmmil", "gail") for task in ("hopper", "humanoid")),
+                # Issue 19's "GMMIL hopper to 0.9 normalised in ≤ 3 minutes": one seed from 25
+                # trajectories, scored on the mode as the tables are, compile apart.
+                ("time-to-score.hopper", 540, ["benchmarks/time_to_score.py", "--env", "hopper",
+                 "--algos", "gmmil", "--score", "0.9", "--on", "mode", "--num-trajs", "25",
+                 "--chunk-size", "5", "--max-iterations", "100", "--out",
+                 str(bench / "tts" / "hopper")]),
             ],  # fmt: skip
             bench_steps=os.environ.get(
                 "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "
-                "profile-gail").split(),  # a short hold: e.g. QUEUE_BENCH=witness
+                "profile-gail time-to-score").split(),  # a short hold: e.g. QUEUE_BENCH=witness
             sweep_tasks=os.environ.get(
                 "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
             ).split(),

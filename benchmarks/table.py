@@ -144,6 +144,7 @@ def time_to_score_rows(doc: dict) -> list[Row]:
                 task,
                 r["algo"],
                 doc.get("target_return"),
+                r.get("scored_on", "sampled"),  # files before --on were scored on samples
                 got.get("iteration", "not reached"),
                 got.get("env_steps"),
                 got.get("train_s"),
@@ -258,6 +259,7 @@ KINDS: dict[str, tuple[str, list[str], Callable[[dict], list[Row]]]] = {
             "task",
             "algo",
             "target",
+            "on",
             "iteration",
             "env steps",
             "train s",

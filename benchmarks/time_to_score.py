@@ -2,10 +2,11 @@
 
     python benchmarks/time_to_score.py --env cartpole --algos gmmil gail --score 0.9
 
-Trains one seed per algorithm with the task's preset, evaluating (stochastic policy,
-``--eval-episodes`` fresh episodes) after every chunk of ``--chunk-size`` iterations, and
-records the first chunk whose mean return reaches ``--score`` normalised (or
-``--return``). Reported per algorithm: compile seconds, training seconds and env steps
+Trains one seed per algorithm with the task's preset, evaluating (``--eval-episodes``
+fresh episodes) after every chunk of ``--chunk-size`` iterations, and records the first
+chunk whose mean return reaches ``--score`` normalised (or ``--return``), scored on the
+policy's mode (``--on mode``, as RESULTS.md's tables since issue 15) or on its samples
+(``--on sampled``); the curve keeps both. Reported per algorithm: compile seconds, training seconds and env steps
 until the target (evaluation time excluded, measured apart), the return reached, and
 the device. One JSON file under ``--out``. Compare against a peer's time measured on the
 same machine (issue: speed), as a ratio.
@@ -25,8 +26,11 @@ from gmmil_jax.runs import environment_info
 from gmmil_jax.trainer import Trainer, seed_keys
 
 
-def time_to_target(config, target_return: float, max_iterations: int) -> dict:
-    """Train ``config`` (one seed) until the evaluated mean return reaches the target."""
+def time_to_target(config, target_return: float, max_iterations: int, on: str = "mode") -> dict:
+    """Train ``config`` (one seed) until the evaluated mean return, of the policy's mode
+    (``on="mode"``) or of its samples (``"sampled"``), reaches the target."""
+    if on not in ("mode", "sampled"):
+        raise ValueError(f"on must be 'mode' or 'sampled', not {on!r}")
     trainer = Trainer(config)
     expert = None if config.algo == "true-reward" else experts.expert_data_for(config)
     keys = seed_keys(config)
@@ -38,8 +42,11 @@ def time_to_target(config, target_return: float, max_iterations: int) -> dict:
     def target(p):
         """The curve point of every chunk; True (stop) once the target is reached."""
         nonlocal reached
-        ret = float(p.eval_returns.mean())
-        curve.append(dict(iteration=p.iteration, train_s=p.train_s, eval_return=ret))
+        sampled = float(p.eval_returns.mean())
+        mode = float(p.eval_returns_deterministic.mean())
+        ret = mode if on == "mode" else sampled
+        curve.append(dict(iteration=p.iteration, train_s=p.train_s, eval_return=ret,
+                          eval_return_sampled=sampled, eval_return_mode=mode))  # fmt: skip
         if ret >= target_return:
             reached = dict(
                 iteration=p.iteration, env_steps=p.iteration * config.batch_size, train_s=p.train_s
@@ -59,6 +66,7 @@ def time_to_target(config, target_return: float, max_iterations: int) -> dict:
     compile_s = init_s + loop.compile_s
     return dict(
         algo=config.algo,
+        scored_on=on,
         compile_s=compile_s,
         eval_s=loop.eval_s,
         reached=reached,
@@ -80,6 +88,8 @@ def main() -> None:
     p.add_argument("--chunk-size", type=int, default=5)
     p.add_argument("--max-iterations", type=int, default=300)
     p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--on", choices=("mode", "sampled"), default="mode",
+                   help="score the policy's mode (the tables' figure) or its samples")
     args = p.parse_args()
     if (args.score is None) == (args.target_return is None):
         p.error("give exactly one of --score and --return")
@@ -98,11 +108,11 @@ def main() -> None:
             iterations=args.max_iterations,
             eval_episodes=args.eval_episodes,
         )
-        r = time_to_target(config, target, args.max_iterations)
+        r = time_to_target(config, target, args.max_iterations, args.on)
         results.append(r)
         got = r["reached"]
         print(
-            f"{args.env} {algo:<10} target {target:.1f}: "
+            f"{args.env} {algo:<10} target {target:.1f} ({args.on}): "
             + (
                 f"reached at iteration {got['iteration']} ({got['env_steps']:,} env steps) after "
                 f"{got['train_s']:.1f} s of training"

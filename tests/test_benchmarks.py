@@ -215,3 +215,22 @@ def test_budget_takes_the_trainers_iteration_rate_where_it_is_faster(capsys, mon
     assert f"{iteration:,.0f} (iteration, 4000, gpu:NVIDIA H200)" in row
     env_only = budget.budget("hopper", 16_412.0, None, seeds=3)["env_s"]
     assert budget.budget("hopper", iteration, None, seeds=3)["env_s"] < env_only / 2
+
+
+def test_time_to_score_scores_the_mode_or_the_samples_and_keeps_both():
+    """benchmarks/time_to_score.py on a tiny cartpole run: the target is judged on the figure
+    ``on`` names (the curve's ``eval_return`` is that one of the two it keeps); a target below
+    any return is reached at the first chunk, one above every return never."""
+    tts = load_script("benchmarks/time_to_score.py")
+    from gmmil_jax.config import preset
+
+    config = preset("cartpole", algo="gmmil", num_trajs=1, num_envs=4, rollout_length=20,
+                    chunk_size=1, iterations=2, eval_episodes=2)  # fmt: skip
+    for on, key in (("mode", "eval_return_mode"), ("sampled", "eval_return_sampled")):
+        got = tts.time_to_target(config, -1e9, 2, on)
+        assert got["scored_on"] == on and got["reached"]["iteration"] == 1
+        assert [p["eval_return"] for p in got["curve"]] == [p[key] for p in got["curve"]]
+    never = tts.time_to_target(config, 1e9, 2, "mode")
+    assert never["reached"] is None and len(never["curve"]) == 2
+    with pytest.raises(ValueError, match="mode"):
+        tts.time_to_target(config, 0.0, 2, "best")
