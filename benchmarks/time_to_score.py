@@ -6,9 +6,9 @@ Trains one seed per algorithm with the task's preset, evaluating (``--eval-episo
 fresh episodes) after every chunk of ``--chunk-size`` iterations, and records the first
 chunk whose mean return reaches ``--score`` normalised (or ``--return``), scored on the
 policy's mode (``--on mode``, as RESULTS.md's tables since issue 15) or on its samples
-(``--on sampled``); the curve keeps both. Reported per algorithm: compile seconds, training seconds and env steps
-until the target (evaluation time excluded, measured apart), the return reached, and
-the device. One JSON file under ``--out``. Compare against a peer's time measured on the
+(``--on sampled``); the curve keeps both. Reported per algorithm: compile seconds,
+training seconds and env steps until the target (evaluation time excluded, measured
+apart), the return reached, and the device. One JSON file under ``--out``. Compare against a peer's time measured on the
 same machine (issue: speed), as a ratio.
 """
 
