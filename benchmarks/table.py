@@ -35,8 +35,11 @@ Row = list[Any]
 
 
 def _where(doc: dict) -> str:
-    env = doc.get("environment", {})
-    return f"{env.get('device', '?')} @{env.get('commit', '?')}"
+    return _device_at(doc.get("environment", {}))
+
+
+def _device_at(env: dict) -> str:
+    return f"{env.get('device') or '?'} @{env.get('commit') or '?'}"
 
 
 def _fmt(x: Any) -> str:
@@ -51,13 +54,16 @@ def _fmt(x: Any) -> str:
     return f"{x:.3g}" if abs(x) < 10 else f"{x:.1f}"
 
 
-def env_results(doc: dict) -> list[dict]:
-    """The result rows of one ``env_throughput.py`` file (also read by experiments/budget.py):
-    its ``results``, then those of its ``runs``, a list of calls or a dict of named ones."""
-    results = list(doc.get("results", []))
+def env_results(doc: dict) -> list[tuple[dict, dict]]:
+    """The result rows of one ``env_throughput.py`` file (also read by experiments/budget.py),
+    each with the environment it was measured in: its ``results`` with the file's, then those
+    of its ``runs`` (a list of calls or a dict of named ones) with the run's own where it has
+    one (a file that gathers several calls keeps theirs there, none at its top)."""
+    top = doc.get("environment", {})
+    results = [(r, top) for r in doc.get("results", [])]
     runs = doc.get("runs", [])
     for run in runs.values() if isinstance(runs, dict) else runs:
-        results += run.get("results", [])
+        results += [(r, run.get("environment", top)) for r in run.get("results", [])]
     return results
 
 
@@ -67,12 +73,12 @@ def env_throughput_rows(doc: dict) -> list[Row]:
 
     A result's other physics profiles sit in its ``by_physics``."""
     results = env_results(doc)
-    results += [other for r in results for other in r.get("by_physics", {}).values()]
-    best: dict[tuple, dict] = {}
-    for r in results:
+    results += [(o, env) for r, env in results for o in r.get("by_physics", {}).values()]
+    best: dict[tuple, tuple[dict, dict]] = {}
+    for r, env in results:
         key = (r["task"], r.get("backend", "mjx"), r.get("physics", "faithful"))
-        if key not in best or r["num_envs"] > best[key]["num_envs"]:
-            best[key] = r
+        if key not in best or r["num_envs"] > best[key][0]["num_envs"]:
+            best[key] = (r, env)
     return [
         [
             *key,
@@ -80,9 +86,9 @@ def env_throughput_rows(doc: dict) -> list[Row]:
             r["ours"]["steps_per_s"],
             (r.get("raw_mjx") or r["rollout_c"])["steps_per_s"],
             r["ours_over_raw"],
-            _where(doc),
+            _device_at(env),
         ]
-        for key, r in best.items()
+        for key, (r, env) in best.items()
     ]
 
 

@@ -56,14 +56,13 @@ def steps_per_s(files: list[dict]) -> dict[str, tuple[int, float, str, str]]:
     training iteration, ``throughput.py``)."""
     best: dict[str, tuple[int, float, str, str]] = {}
     for f in files:
-        for r in env_results(f):
+        for r, env in env_results(f):
             rates = [(src, r[key]["steps_per_s"]) for src, key in
                      (("env", "ours"), ("iteration", "iteration")) if key in r]
             for source, rate in rates:
                 prev = best.get(r["task"])
                 if prev is None or rate > prev[1]:
-                    device = f["environment"]["device"]
-                    best[r["task"]] = (r["num_envs"], rate, device, source)
+                    best[r["task"]] = (r["num_envs"], rate, env.get("device", "?"), source)
     return best
 
 
@@ -103,6 +102,11 @@ def budget(task: str, env_rate: float, witness_rate: float | None, seeds: int) -
     )
 
 
+def _minutes(seconds: float, fmt: str) -> str:
+    """``seconds`` as minutes, or "–" where the witness was not measured (NaN)."""
+    return "–" if seconds != seconds else f"{seconds / 60:{fmt}} min"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -138,12 +142,13 @@ def main() -> None:
         print(
             f"| {task} | {b['runs']} | {b['env_steps'] / 1e6:.0f}M "
             f"| {rate:,.0f} ({source}, {batch}, {device}) | {b['runs'] * ENVS_PER_RUN:,} "
-            f"| {(b['env_s'] + b['witness_s']) / 60:.1f} min "
-            f"| {b['total_s'] / 60:.0f} min ({kind}) |"
+            f"| {_minutes(b['env_s'] + b['witness_s'], '.1f')} "
+            f"| {_minutes(b['total_s'], '.0f')} ({kind}) |"
         )
     if kinds:
         kind = " and ".join(sorted(kinds))
-        print(f"\nAll measured tasks: {grand / 3600:.1f} device-hours ({kind}).")
+        hours = "– (no witness rate)" if grand != grand else f"{grand / 3600:.1f} device-hours"
+        print(f"\nAll measured tasks: {hours} ({kind}).")
 
 
 if __name__ == "__main__":

@@ -234,3 +234,22 @@ def test_time_to_score_scores_the_mode_or_the_samples_and_keeps_both():
     assert never["reached"] is None and len(never["curve"]) == 2
     with pytest.raises(ValueError, match="mode"):
         tts.time_to_target(config, 0.0, 2, "best")
+
+
+def test_a_file_of_several_calls_names_each_calls_device_and_the_budget_reads_it(capsys,
+                                                                                monkeypatch):
+    """The committed backends file keeps its environment per call (``runs``), none at the
+    top: the table names each row's device from its call (not "?"), and budget.py reads the
+    file and, with no witness rate, leaves the GMMIL and total columns blank, not NaN."""
+    path = Path(table.__file__).parent / "results" / "env-throughput-backends-mujoco-cpu-cpu.json"
+    doc = json.loads(path.read_text())
+    assert "environment" not in doc
+    rows = table.env_throughput_rows(doc)
+    assert rows and all(row[-1].startswith("cpu:cpu @") for row in rows)
+    budget = load_script("experiments/budget.py")
+    monkeypatch.setattr(sys, "argv", ["budget.py", str(path)])
+    budget.main()
+    out = capsys.readouterr().out
+    (row,) = [line for line in out.splitlines() if line.startswith("| hopper")]
+    assert "(env, 1000, cpu:cpu)" in row and row.endswith("| – | – (upper estimate) |")
+    assert "nan" not in out and "– (no witness rate)" in out
