@@ -47,6 +47,10 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
         ret = mode if on == "mode" else sampled
         curve.append(dict(iteration=p.iteration, train_s=p.train_s, eval_return=ret,
                           eval_return_sampled=sampled, eval_return_mode=mode))  # fmt: skip
+        # each chunk's line, so that a run cut at a time limit still shows where it stood
+        print(f"  {config.algo} iteration {p.iteration}: {p.train_s:.1f} s of training, "
+              f"return {mode:.1f} mode, {sampled:.1f} sampled (target {target_return:.1f})",
+              flush=True)  # fmt: skip
         if ret >= target_return:
             reached = dict(
                 iteration=p.iteration, env_steps=p.iteration * config.batch_size, train_s=p.train_s
