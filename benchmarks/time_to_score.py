@@ -8,8 +8,9 @@ chunk whose mean return reaches ``--score`` normalised (or ``--return``), scored
 policy's mode (``--on mode``, as RESULTS.md's tables since issue 15) or on its samples
 (``--on sampled``); the curve keeps both. Reported per algorithm: compile seconds,
 training seconds and env steps until the target (evaluation time excluded, measured
-apart), the return reached, and the device. One JSON file under ``--out``. Compare against a peer's time measured on the
-same machine (issue: speed), as a ratio.
+apart), the return reached, and the device. One JSON file under ``--out``. Compare
+against a peer's time measured on the same machine (issue: speed), as a ratio. Each
+chunk's return is printed as it comes, so that a run cut at a limit shows where it stood.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
     t0 = time.perf_counter()
     state = trainer.init(keys, expert)
     init_s = time.perf_counter() - t0
+    print(f"  {config.algo} init (its first rollout compiled and run): {init_s:.1f} s", flush=True)
     curve, reached = [], None
 
     def target(p):
