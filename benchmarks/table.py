@@ -55,10 +55,11 @@ def _fmt(x: Any) -> str:
 
 
 def env_results(doc: dict) -> list[tuple[dict, dict]]:
-    """The result rows of one ``env_throughput.py`` file (also read by experiments/budget.py),
-    each with the environment it was measured in: its ``results`` with the file's, then those
-    of its ``runs`` (a list of calls or a dict of named ones) with the run's own where it has
-    one (a file that gathers several calls keeps theirs there, none at its top)."""
+    """The result rows of one ``env_throughput.py`` or ``throughput.py`` file (experiments/
+    budget.py reads both through this), each with the environment it was measured in: its
+    ``results`` with the file's, then those of its ``runs`` (a list of calls or a dict of
+    named ones) with the run's own where it has one (a file that gathers several calls keeps
+    theirs there, none at its top)."""
     top = doc.get("environment", {})
     results = [(r, top) for r in doc.get("results", [])]
     runs = doc.get("runs", [])

@@ -62,7 +62,7 @@ def steps_per_s(files: list[dict]) -> dict[str, tuple[int, float, str, str]]:
             for source, rate in rates:
                 prev = best.get(r["task"])
                 if prev is None or rate > prev[1]:
-                    best[r["task"]] = (r["num_envs"], rate, env.get("device", "?"), source)
+                    best[r["task"]] = (r["num_envs"], rate, env.get("device") or "?", source)
     return best
 
 
