@@ -64,6 +64,13 @@ def padded_curve(rows: list, reference: list) -> np.ndarray | None:
     return np.concatenate(pad + [columns(r) for r in rows], axis=1)
 
 
+def mode_curve(curves: dict[str, list]) -> np.ndarray:
+    """``[R, evaluations]`` of the mode's mean evaluation return, NaN for evaluations made
+    before the mode was evaluated (all NaN for curves that never evaluated it)."""
+    curve = padded_curve(curves["eval_return_deterministic"], curves["eval_return"])
+    return np.full_like(np.stack(curves["eval_return"], axis=1), np.nan) if curve is None else curve
+
+
 def std_curve(curves: dict[str, list]) -> np.ndarray | None:
     """``[R, evaluations]`` of the ``policy_std`` recorded at each evaluation (NaN before it
     was recorded); None where none was (a categorical policy)."""
@@ -137,7 +144,7 @@ class SweepBook:
         self.run_s_before = 0.0
         self.stopped_at = None
 
-    def resume(self, trainer, state, num_runs):
+    def resume(self, trainer, state):
         """``(start iteration, state)``: the checkpoint and curves saved in ``checkpoint_dir``,
         or ``(0, state)`` where there are none."""
         if not self.dir or checkpoints.latest_step(self.dir / "state") is None:
@@ -153,14 +160,10 @@ class SweepBook:
             k: [np.asarray(c) for c in v] if k != "eval_iteration" else v
             for k, v in saved["curves"].items()
         }
-        # curves saved before the mode was evaluated: NaN for those chunks
-        curves.setdefault("eval_return_deterministic", [])
-        curves.setdefault("policy_std", [])  # older curves: NaN before (std_curve)
-        for name in COST_CURVES:  # older curves: NaN before (metric_curve)
+        # older curves (saved before the mode, σ or the cost metrics were kept): NaN for
+        # those evaluations or chunks (mode_curve, std_curve, metric_curve)
+        for name in ("eval_return_deterministic", "policy_std", *COST_CURVES):
             curves.setdefault(name, [])
-        missing = len(curves["eval_return"]) - len(curves["eval_return_deterministic"])
-        nan = np.full(num_runs, np.nan)
-        curves["eval_return_deterministic"] = [nan] * missing + curves["eval_return_deterministic"]
         self.curves, self.run_s_before = curves, saved["run_s"]
         fresh = " (light checkpoint: fresh episodes)" if saved.get("light") else ""
         self.log(f"  {self.algo:<9} resumed at iteration {start} from {self.dir}{fresh}")
@@ -225,7 +228,7 @@ class SweepBook:
                 name: c for name in COST_CURVES if (c := metric_curve(curves, name)) is not None
             },
             eval_curve=np.stack(curves["eval_return"], axis=1),
-            eval_curve_deterministic=np.stack(curves["eval_return_deterministic"], axis=1),
+            eval_curve_deterministic=mode_curve(curves),
             eval_iteration=curves["eval_iteration"],
             policy_std=std_curve(curves),
             compile_s=init_s + loop.compile_s,
@@ -278,7 +281,7 @@ def sweep_trpo(
     state = trainer.init(keys, expert)
     init_s = time.perf_counter() - t0
     book = SweepBook(config.algo, config.iterations, log, norm, checkpoint_dir, plateau, light)
-    start, state = book.resume(trainer, state, len(runs))
+    start, state = book.resume(trainer, state)
     eval_keys = fold_keys(keys, 99)
     loop = run_chunks(
         trainer,

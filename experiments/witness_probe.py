@@ -107,7 +107,7 @@ def probe(args) -> dict:
     trainer = Trainer(config)
     # the sweep's own resume: a light checkpoint's runs start from fresh episodes
     book = SweepBook(config.algo, config.iterations, lambda *_: None, None, folder)
-    step, state = book.resume(trainer, trainer.init(run_keys(runs), expert), len(runs))
+    step, state = book.resume(trainer, trainer.init(run_keys(runs), expert))
     s = jax.tree.map(lambda leaf: leaf[args.run], state)
     spec, policy, cost = trainer.spec, trainer.policy, s.cost_state
 

@@ -281,3 +281,30 @@ def test_a_gail_sweep_records_its_discriminator_and_resumes_it(tmp_path, monkeyp
     acc = np.array(entry["disc_accuracy_curve"], dtype=float)[:, 2:]
     assert ((acc >= 0) & (acc <= 1)).all()
     assert (np.array(entry["disc_loss_curve"], dtype=float)[:, 2:] > 0).all()
+
+
+def test_mode_curve_pads_evaluations_made_before_the_mode_was_scored():
+    sweep_runs = load_script("experiments/sweep_runs.py")
+    curves = dict(eval_return=[np.zeros(2), np.zeros(2), np.zeros(2)])
+    curves["eval_return_deterministic"] = [np.ones(2)]  # scored from the third evaluation on
+    curve = sweep_runs.mode_curve(curves)
+    assert curve.shape == (2, 3) and np.isnan(curve[:, :2]).all() and (curve[:, 2] == 1).all()
+    curves["eval_return_deterministic"] = []  # never scored: all NaN, the same shape
+    curve = sweep_runs.mode_curve(curves)
+    assert curve.shape == (2, 3) and np.isnan(curve).all()
+
+
+def test_a_sweep_cut_before_the_mode_was_kept_resumes_with_nan_for_that_evaluation(
+    tmp_path, monkeypatch
+):
+    ckpt = tmp_path / "ckpt"
+    _run(monkeypatch, tmp_path / "out", "--checkpoint-dir", str(ckpt), "--max-minutes", "1e-4")
+    saved_path = ckpt / "cartpole-gmmil" / "curves.json"
+    saved = json.loads(saved_path.read_text())
+    del saved["curves"]["eval_return_deterministic"]  # as a sweep of an older version saved it
+    saved_path.write_text(json.dumps(saved))
+    entry = _run(monkeypatch, tmp_path / "out", "--checkpoint-dir", str(ckpt))["algorithms"]
+    mode = np.array(entry["gmmil"]["eval_curve_deterministic"], dtype=float)  # None → NaN
+    assert mode.shape == (2, 2)
+    assert np.isnan(mode[:, 0]).all() and np.isfinite(mode[:, 1]).all()
+    assert np.isfinite(entry["gmmil"]["eval_curve"]).all()
