@@ -11,10 +11,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-# Issue 16's targets: 0.9 × GAIL's expert return (reacher: −4.5).
+# Issue 16's targets: 0.9 × GAIL's expert return (reacher: −4.5), the numbers of
+# gmmil_jax.experts.expert_target written out: the driver imports nothing of the package
+# (tests/test_gpu_queue.py checks that the two agree)
 TARGETS = dict(
-    hopper=0.9 * 3571, walker2d=0.9 * 6717, halfcheetah=0.9 * 4463, ant=0.9 * 4228,
-    humanoid=0.9 * 9575, reacher=-4.5,
+    hopper=0.9 * 3571.38, walker2d=0.9 * 6717.08, halfcheetah=0.9 * 4463.46,
+    ant=0.9 * 4228.37, humanoid=0.9 * 9575.40, reacher=-4.5,
 )  # fmt: skip
 MUJOCO = ("hopper", "halfcheetah", "walker2d", "reacher", "ant", "humanoid")
 FIG1_ALGOS = ("gmmil", "gail", "gail-ent", "fem", "gtal", "bc")

@@ -178,7 +178,7 @@ def test_expert_targets_agree_with_the_published_experts_and_the_queue():
     queue = load_script("benchmarks/gpu_queue_profiles.py").TARGETS
     for task in ("hopper", "walker2d", "halfcheetah", "ant", "humanoid"):
         assert expert_target(task) == pytest.approx(0.9 * published[task]["expert"], rel=1e-6)
-        assert queue[task] == pytest.approx(expert_target(task), rel=1e-3)
+        assert queue[task] == pytest.approx(expert_target(task), rel=1e-12)
     assert expert_target("reacher") == queue["reacher"] == -4.5
     assert expert_target("cartpole") is None
 
