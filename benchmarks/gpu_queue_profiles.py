@@ -13,7 +13,7 @@ from pathlib import Path
 
 # Issue 16's targets: 0.9 × GAIL's expert return (reacher: −4.5), the numbers of
 # gmmil_jax.experts.expert_target written out: the driver imports nothing of the package
-# (tests/test_gpu_queue.py checks that the two agree)
+# (tests/test_experts.py checks that the two agree)
 TARGETS = dict(
     hopper=0.9 * 3571.38, walker2d=0.9 * 6717.08, halfcheetah=0.9 * 4463.46,
     ant=0.9 * 4228.37, humanoid=0.9 * 9575.40, reacher=-4.5,
