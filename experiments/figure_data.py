@@ -442,14 +442,17 @@ def gail_learning_rate(name: str, config: dict[str, Any]) -> float | None:
 
 
 def _cell(chosen: dict[str, Any], size: int) -> tuple[float, float] | None:
-    cell = chosen["entry"]["table"].get(str(size))
+    """(mean, std) at ``size`` of the entry's ``evaluation_table`` (the mode where recorded,
+    as Fig. 1's points), None where the entry has no such size."""
+    cell = evaluation_table(chosen["entry"])[0].get(str(size))
     return None if cell is None else (float(cell["mean"]), float(cell["std"]))
 
 
 def lr_points(algos: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     """Fig. 2's data of one task, None without any ``gail-lr*`` entry: ``size`` (the largest
     dataset size of the GAIL entries), ``lr, mean, std [K]`` by increasing rate (GAIL entries
-    lacking that size are left out) and ``gmmil`` = (mean, std) at that size or None."""
+    lacking that size are left out) and ``gmmil`` = (mean, std) at that size or None, all from
+    ``evaluation_table`` (the mode where recorded, as Fig. 1)."""
     if not any(name.startswith(GAIL_LR_PREFIX) for name in algos):
         return None
     gail = {}

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import numpy as np
-from figure_data import GAIL_LR_PREFIX
+from figure_data import GAIL_LR_PREFIX, evaluation_table
 
 from gmmil_jax.plotting import mean_band, panel_grid, plt, style_axes
 from gmmil_jax.plotting import grid_shape as _grid_shape
@@ -185,6 +185,26 @@ def sources_note(algos: dict[str, dict[str, Any]], names: Sequence[str]) -> str:
             if label_of(name) not in labels:
                 labels.append(label_of(name))
     return "; ".join(f"{', '.join(labels)} [{length}]" for length, labels in groups.items())
+
+
+def scoring_note(algos: dict[str, dict[str, Any]], names: Sequence[str]) -> str:
+    """Which evaluation the drawn algorithms' scores are (``evaluation_table``: the mode where
+    recorded), naming the shorter list: ``"; scored on the mode"``, ``"; on samples: GAIL
+    (λ = 0), the others on the mode"``; ``""`` where none is drawn."""
+    drawn = [label_of(n) for n in names if n in algos]
+    sampled = [
+        label_of(n)
+        for n in names
+        if n in algos and evaluation_table(algos[n]["entry"])[1] == "sampled"
+    ]
+    mode = [label for label in drawn if label not in sampled]
+    if not drawn:
+        return ""
+    if not sampled or not mode:
+        return "; scored on the mode" if not sampled else "; scored on samples"
+    if len(mode) <= len(sampled):
+        return f"; on the mode: {', '.join(mode)}, the others on samples"
+    return f"; on samples: {', '.join(sampled)}, the others on the mode"
 
 
 def footer_lines(notes: dict[str, str]) -> list[str]:

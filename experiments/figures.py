@@ -89,6 +89,7 @@ from figure_style import (  # noqa: E402, F401
     not_run,
     panel_axes,
     reference_lines,
+    scoring_note,
     sources_note,
 )
 
@@ -107,21 +108,10 @@ def make_fig1(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
     if not selected:
         return empty_figure(title, "no task in the inputs")
     drawn = {task: [a for a in FIG1_ALGOS if a in algos] for task, algos in selected.items()}
-    notes = {task: sources_note(selected[task], drawn[task]) for task in selected}
-    for task in selected:  # which evaluation each curve shows (the mode where recorded)
-        sampled = [
-            STYLES[a]["label"]
-            for a in drawn[task]
-            if evaluation_table(selected[task][a]["entry"])[1] == "sampled"
-        ]
-        mode = [STYLES[a]["label"] for a in drawn[task] if STYLES[a]["label"] not in sampled]
-        if drawn[task]:  # name the shorter list
-            if not sampled or not mode:
-                notes[task] += "; scored on the mode" if not sampled else "; scored on samples"
-            elif len(mode) <= len(sampled):
-                notes[task] += f"; on the mode: {', '.join(mode)}, the others on samples"
-            else:
-                notes[task] += f"; on samples: {', '.join(sampled)}, the others on the mode"
+    notes = {  # how long each trained, and which evaluation it is (the mode where recorded)
+        task: sources_note(selected[task], drawn[task]) + scoring_note(selected[task], drawn[task])
+        for task in selected
+    }
     fig, axes = figure_grid(len(selected), title, footer_lines(notes))
     for ax, (task, algos) in zip(axes, selected.items()):
         panel_axes(ax, task, "number of expert trajectories", "normalised return")
@@ -190,7 +180,8 @@ def make_fig2(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
             (n for n in algos if n.startswith(GAIL_LR_PREFIX)),
             key=lambda n: gail_learning_rate(n, {}) or 0.0,
         )
-        notes[task] = sources_note(algos, ["gmmil", "gail", *lrs]) if data[task] else ""
+        names = ["gmmil", "gail", *lrs]
+        notes[task] = sources_note(algos, names) + scoring_note(algos, names) if data[task] else ""
     fig, axes = figure_grid(len(selected), title, footer_lines(notes))
     for ax, (task, pts) in zip(axes, data.items()):
         if pts is None:

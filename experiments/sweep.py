@@ -188,7 +188,8 @@ def main() -> None:
         config = preset(args.task, algo=algo, **overrides)
         expert, runs = stacked_expert(args.task, sizes, seeds, config.subsample or 1)
         print(
-            f"{args.task} {name}: {len(runs)} runs vmapped, expert sets padded to {expert.obs.shape[1]} pairs"
+            f"{args.task} {name}: {len(runs)} runs vmapped, "
+            f"expert sets padded to {expert.obs.shape[1]} pairs"
         )
         if algo == "bc":
             res = sweep_bc(config, expert, runs, print)

@@ -239,6 +239,30 @@ def test_lr_points_sort_rates_and_take_the_largest_size():
     assert figures.lr_points(algos) is None  # plain GAIL alone is no sweep
 
 
+def test_lr_points_take_the_mode_where_recorded_as_fig1_does():
+    """Fig. 2's points are the same evaluation as Fig. 1's: the mode's table where an entry
+    records one (here 0.1 above its samples), the samples where not; the footnote says so."""
+    result = sweep_result("acrobot", {"gail-lr0.1": (100, 30.0), "gail": (100, 20.0)})
+    for name in ("gail-lr0.1", "gmmil"):
+        if name == "gmmil":
+            result["algorithms"]["gmmil"] = sweep_result("acrobot", dict(gmmil=(300, 40.0)))[
+                "algorithms"
+            ]["gmmil"]
+        entry = result["algorithms"][name]
+        entry["table_deterministic"] = {
+            n: {**cell, "mean": cell["mean"] + 0.1} for n, cell in entry["table"].items()
+        }
+    algos = figures.select_entries([(Path("a.json"), result)])["acrobot"]
+    pts = figures.lr_points(algos)
+    np.testing.assert_allclose(pts["mean"], [60.5 / 180, 70.5 / 180 + 0.1])  # lr 0.01, 0.1
+    np.testing.assert_allclose(pts["gmmil"][0], 80.5 / 180 + 0.1)
+    names = ["gmmil", "gail", "gail-lr0.1"]
+    note = figures.scoring_note(algos, names)
+    assert note == "; on samples: GAIL (λ = 0), the others on the mode"
+    del algos["gail"]
+    assert figures.scoring_note(algos, names) == "; scored on the mode"
+
+
 def test_curve_points_are_over_the_seeds_of_one_size():
     result = sweep_result("cartpole", dict(gail=(75, 0.0)), sizes=(1, 4), seeds=(0, 1, 2))
     chosen = figures.select_entries([(Path("a.json"), result)])["cartpole"]["gail"]
