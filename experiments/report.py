@@ -36,7 +36,7 @@ from figure_data import (  # noqa: E402
     load_sweep,
     normalise,
 )
-from figure_style import STYLES  # noqa: E402
+from figure_style import STYLES, label_of  # noqa: E402
 
 
 def table(path: Path) -> str:
@@ -116,7 +116,7 @@ def summary(paths: list[Path]) -> str:
         ]
         order = [a for a in STYLES if a in algos] + [a for a in algos if a not in STYLES]
         for name in order:
-            label = STYLES.get(name, {}).get("label", name)
+            label = label_of(name)
             row = [_cell_text(name, algos[name][n]) if n in algos[name] else "–" for n in sizes]
             lines.append(f"| {label}, ours | " + " | ".join(row) + " |")
         for name in (a for a in PUBLISHED_ALGOS if pub and (a in algos or a == "gail")):

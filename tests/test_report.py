@@ -106,3 +106,9 @@ def test_summary_says_when_the_files_score_against_different_experts(tmp_path):
     paths = [write(tmp_path / "a" / "ant.json", old), write(tmp_path / "b" / "ant.json", new)]
     assert "2 expert records among the files" in report.summary(paths).splitlines()[0]
     assert "expert records" not in report.summary(paths[:1])
+
+
+def test_summary_names_a_gail_rate_sweep_as_the_figures_do(tmp_path):
+    result = mode_scored(sweep_result("hopper", {"gail-lr0.1": (50, 0.0)}, sizes=(25,)))
+    text = report.summary([write(tmp_path / "hopper.json", result)])
+    assert "| GAIL lr 0.1, ours |" in text and "gail-lr0.1" not in text
