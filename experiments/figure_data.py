@@ -475,22 +475,39 @@ def lr_points(algos: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     )
 
 
+def evaluation_curve(entry: dict[str, Any]) -> tuple[list[list[float]], str]:
+    """The entry's evaluation curves ``[R, C]`` on the policy's mode
+    (``eval_curve_deterministic``, as ``evaluation_table`` takes the mode's table), else its
+    sampled ``eval_curve`` (results written before both were recorded); and which:
+    ``'mode'`` or ``'sampled'``. A resumed sweep's mode curve is NaN at the evaluations made
+    before the mode was scored."""
+    if "eval_curve_deterministic" in entry:
+        return entry["eval_curve_deterministic"], "mode"
+    return entry["eval_curve"], "sampled"
+
+
 def curve_points(chosen: dict[str, Any], size: int) -> dict[str, np.ndarray] | None:
-    """The normalised evaluation curve of the runs with ``size`` expert trajectories:
-    ``iteration [C]`` and ``mean, lo, hi [C]`` (mean, min and max over seeds); None where the
-    entry has no curve or no run of that size."""
+    """The normalised ``evaluation_curve`` (the mode where recorded, as Figs. 1 and 2) of the
+    runs with ``size`` expert trajectories: ``iteration [C]`` and ``mean, lo, hi [C]``
+    (mean, min and max over the seeds scored there; evaluations no seed was scored at are
+    left out); None where the entry has no curve, no run of that size or none scored."""
     entry = chosen["entry"]
     if "eval_curve" not in entry:
         return None
     rows = [i for i, run in enumerate(entry["runs"]) if int(run["num_trajs"]) == size]
     if not rows:
         return None
-    values = normalise([entry["eval_curve"][i] for i in rows], chosen["expert"], chosen["random"])
+    curve, _ = evaluation_curve(entry)
+    values = normalise([curve[i] for i in rows], chosen["expert"], chosen["random"])
+    scored = ~np.isnan(values).all(0)
+    if not scored.any():
+        return None
+    values = values[:, scored]
     return dict(
-        iteration=np.array(entry["eval_iteration"], dtype=np.float64),
-        mean=values.mean(0),
-        lo=values.min(0),
-        hi=values.max(0),
+        iteration=np.array(entry["eval_iteration"], dtype=np.float64)[scored],
+        mean=np.nanmean(values, 0),
+        lo=np.nanmin(values, 0),
+        hi=np.nanmax(values, 0),
     )
 
 

@@ -6,7 +6,7 @@ missing algorithms, the expert and random reference lines).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from figure_data import GAIL_LR_PREFIX, evaluation_table
@@ -187,15 +187,20 @@ def sources_note(algos: dict[str, dict[str, Any]], names: Sequence[str]) -> str:
     return "; ".join(f"{', '.join(labels)} [{length}]" for length, labels in groups.items())
 
 
-def scoring_note(algos: dict[str, dict[str, Any]], names: Sequence[str]) -> str:
-    """Which evaluation the drawn algorithms' scores are (``evaluation_table``: the mode where
+def scoring_note(
+    algos: dict[str, dict[str, Any]],
+    names: Sequence[str],
+    evaluation: Callable[[dict[str, Any]], tuple[Any, str]] = evaluation_table,
+) -> str:
+    """Which evaluation the drawn algorithms' scores are (``evaluation(entry)[1]``:
+    ``evaluation_table`` for points, ``evaluation_curve`` for curves; the mode where
     recorded), naming the shorter list: ``"; scored on the mode"``, ``"; on samples: GAIL
     (λ = 0), the others on the mode"``; ``""`` where none is drawn."""
     drawn = [label_of(n) for n in names if n in algos]
     sampled = [
         label_of(n)
         for n in names
-        if n in algos and evaluation_table(algos[n]["entry"])[1] == "sampled"
+        if n in algos and evaluation(algos[n]["entry"])[1] == "sampled"
     ]
     mode = [label for label in drawn if label not in sampled]
     if not drawn:

@@ -61,6 +61,7 @@ from figure_data import (  # noqa: E402, F401 (names the tests and report.py rea
     curve_points,
     curve_sizes,
     dataset_size_points,
+    evaluation_curve,
     evaluation_table,
     gail_learning_rate,
     input_files,
@@ -232,7 +233,11 @@ def make_fig3(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
     if not selected:
         return empty_figure(title, "no task in the inputs")
     pairs = {task: _with_curves(algos, ("gmmil", "gail")) for task, algos in selected.items()}
-    notes = {task: sources_note(selected[task], pairs[task]) for task in selected}
+    notes = {
+        task: sources_note(selected[task], pairs[task])
+        + scoring_note(selected[task], pairs[task], evaluation_curve)
+        for task in selected
+    }
     fig, axes = figure_grid(len(selected), title, footer_lines(notes))
     for ax, (task, algos) in zip(axes, selected.items()):
         sizes = curve_sizes([algos[a] for a in pairs[task]])
@@ -286,7 +291,11 @@ def make_fig4(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
     }
     strong = {task: [a for a in names[task] if a.endswith("-is")] for task in selected}
     notes = {
-        task: sources_note(selected[task], names[task]) if strong[task] else "" for task in selected
+        task: sources_note(selected[task], names[task])
+        + scoring_note(selected[task], names[task], evaluation_curve)
+        if strong[task]
+        else ""
+        for task in selected
     }
     updates = sorted(
         {

@@ -279,6 +279,37 @@ def test_curve_points_are_over_the_seeds_of_one_size():
     assert figures.curve_points(figures.select_entries([("b", bc)])["cartpole"]["bc"], 1) is None
 
 
+def test_curves_take_the_mode_where_recorded_and_leave_out_what_it_never_scored(tmp_path):
+    """Figs. 3 and 4 draw the same evaluation as Figs. 1 and 2: the mode's curve where an
+    entry records one. A resumed sweep's mode curve is NaN where the mode was not scored
+    yet: that evaluation is left out where no seed has it, averaged over the seeds that do
+    elsewhere; the footnote names the evaluation."""
+    result = sweep_result("hopper", dict(gmmil=(75, 0.0), gail=(75, 0.0)), sizes=(4,))
+    entry = result["algorithms"]["gmmil"]
+    sampled = np.array(entry["eval_curve"])  # [2 seeds, 3 evaluations]
+    mode = sampled + 18.0  # 0.1 above, normalised
+    mode[:, 0] = np.nan  # the first evaluation: before the mode was scored
+    mode[1, 1] = np.nan  # the second: one seed only
+    entry["eval_curve_deterministic"] = mode.tolist()  # json writes NaN as sweep.py does
+    path = write(tmp_path / "hopper.json", result)
+    algos = figures.select_entries([(path, figures.load_sweep(path))])["hopper"]
+    pts = figures.curve_points(algos["gmmil"], 4)
+    np.testing.assert_array_equal(pts["iteration"], [50, 75])
+    norm = (mode - 20.0) / 180.0
+    np.testing.assert_allclose(pts["mean"], [norm[0, 1], norm[:, 2].mean()])
+    np.testing.assert_allclose(pts["lo"], [norm[0, 1], norm[:, 2].min()])
+    sampled_pts = figures.curve_points(algos["gail"], 4)  # no mode recorded: the samples
+    np.testing.assert_array_equal(sampled_pts["iteration"], [25, 50, 75])
+    names = ["gmmil", "gail"]
+    assert figures.scoring_note(algos, names, figures.evaluation_curve) == (
+        "; on the mode: GMMIL, the others on samples"
+    )
+    entry["eval_curve_deterministic"] = np.full((2, 3), np.nan).tolist()  # never scored
+    write(path, result)
+    algos = figures.select_entries([(path, figures.load_sweep(path))])["hopper"]
+    assert figures.curve_points(algos["gmmil"], 4) is None
+
+
 # ----------------------------------------------------------------------------- figures
 
 
@@ -462,8 +493,8 @@ def test_reads_what_the_real_sweep_writes(tmp_path):
     selected = figures.select_entries([(path, figures.load_sweep(path))])
     chosen = selected["cartpole"]["gmmil"]
     raw = json.loads(path.read_text())["algorithms"]["gmmil"]
-    last = figures.curve_points(chosen, 2)["mean"][-1]
-    np.testing.assert_allclose(last, raw["table"]["2"]["mean"], rtol=1e-6)
+    last = figures.curve_points(chosen, 2)["mean"][-1]  # curves too are the mode's
+    np.testing.assert_allclose(last, raw["table_deterministic"]["2"]["mean"], rtol=1e-6)
     lines = lines_by_gid(figures.make_fig1(selected).axes[0])
     np.testing.assert_allclose(  # Fig. 1 shows the mode's evaluation (beside published)
         lines["ours:gmmil"].get_ydata(),
