@@ -180,6 +180,15 @@ def validate_sweep(result: Any, path: Path) -> dict[str, Any]:
                 path,
                 f"{where}['eval_curve'] rows should have one value per eval_iteration",
             )
+            mode = entry.get("eval_curve_deterministic", curve)
+            _check(
+                isinstance(mode, list)
+                and len(mode) == len(runs)
+                and all(isinstance(row, list) and len(row) == len(iters) for row in mode),
+                path,
+                f"{where}['eval_curve_deterministic'] should be as eval_curve: one row per run "
+                f"({len(runs)}), one value per eval_iteration ({len(iters)})",
+            )
     return result
 
 

@@ -445,16 +445,21 @@ def test_missing_data_says_not_run_yet_and_still_writes_every_file(tmp_path, cap
         (json.dumps(dict(task="cartpole")), "missing key 'expert_return'"),
         ("drop_table", "algorithms['gmmil'] has no 'table'"),
         ("short_curve", "algorithms['gmmil']['eval_curve'] should have one row per run"),
+        ("ragged_mode", "algorithms['gmmil']['eval_curve_deterministic'] should be as eval_curve"),
     ],
 )
 def test_bad_input_is_one_error_line_and_status_2(tmp_path, capsys, content, message):
     path = tmp_path / "cartpole.json"
-    if content in ("drop_table", "short_curve"):
+    if content in ("drop_table", "short_curve", "ragged_mode"):
         result = sweep_result("cartpole", dict(gmmil=(10, 0.0)))
+        entry = result["algorithms"]["gmmil"]
         if content == "drop_table":
-            del result["algorithms"]["gmmil"]["table"]
-        else:
-            result["algorithms"]["gmmil"]["eval_curve"].pop()
+            del entry["table"]
+        elif content == "short_curve":
+            entry["eval_curve"].pop()
+        else:  # the mode's curve one evaluation short in one run
+            entry["eval_curve_deterministic"] = [row[:] for row in entry["eval_curve"]]
+            entry["eval_curve_deterministic"][1].pop()
         content = json.dumps(result)
     if content is not None:
         path.write_text(content)
