@@ -180,7 +180,8 @@ def validate_sweep(result: Any, path: Path) -> dict[str, Any]:
                 path,
                 f"{where}['eval_curve'] rows should have one value per eval_iteration",
             )
-            mode = entry.get("eval_curve_deterministic", curve)
+        mode = entry.get("eval_curve_deterministic")
+        if has_curve and mode is not None:  # older files have no mode curve: nothing to check
             _check(
                 isinstance(mode, list)
                 and len(mode) == len(runs)
