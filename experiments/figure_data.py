@@ -206,6 +206,45 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
     return validate_sweep(result, path)
 
 
+def load_still_policy(path: str | Path) -> dict[str, float]:
+    """``{task: return}``: the zero action's mean return per task from the file
+    ``experiments/still_policy.py`` writes (``{"tasks": {task: {"return_mean": R, ...}}}``)."""
+    path = Path(path)
+    _check(path.is_file(), path, "file not found")
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as err:
+        raise FigureInputError(f"{path}: cannot read: {err}") from None
+    except ValueError as err:
+        raise FigureInputError(f"{path}: not JSON: {err}") from None
+    tasks = result.get("tasks") if isinstance(result, dict) else None
+    _check(
+        isinstance(tasks, dict) and bool(tasks),
+        path,
+        "no 'tasks' object: not a file of experiments/still_policy.py",
+    )
+    levels = {}
+    for task, row in tasks.items():
+        ret = row.get("return_mean") if isinstance(row, dict) else None
+        _check(_is_number(ret), path, f"tasks.{task}.return_mean is missing or not a number")
+        levels[task] = float(ret)
+    return levels
+
+
+def still_levels(
+    selected: dict[str, dict[str, dict[str, Any]]], still_returns: dict[str, float]
+) -> dict[str, float]:
+    """``{task: level}``: the zero action's return on each selected task that has one,
+    normalised with the expert and random returns of the task's longest-trained file (as
+    ``task_random_return``), so that the line sits on the same scale as the panel."""
+    levels = {}
+    for task, algos in selected.items():
+        if task in still_returns and algos:
+            chosen = max(algos.values(), key=lambda c: c["file_rank"])
+            levels[task] = float(normalise(still_returns[task], chosen["expert"], chosen["random"]))
+    return levels
+
+
 def input_files(paths: Sequence[str | Path]) -> list[Path]:
     """The ``<task>.json`` files named by ``paths``, in command-line order: a file as
     given, a folder's files named after a task of ``TASK_ORDER`` (others are ignored)."""

@@ -154,9 +154,25 @@ def panel_axes(ax: plt.Axes, title: str, xlabel: str, ylabel: str) -> None:
     style_axes(ax, title, xlabel, ylabel, title_size=9.5, label_size=8.5)
 
 
-def reference_lines(ax: plt.Axes) -> None:
+def reference_lines(ax: plt.Axes, still: float | None = None) -> None:
+    """The expert (1) and random (0) levels, dotted; with ``still`` (the zero action's
+    normalised return, ``still_levels``) also that level, dash-dotted and labelled at the
+    panel's right edge: a curve at or under it has learned nothing that holding still does
+    not already score (reacher's motionless arm: 0.81)."""
     ax.axhline(1.0, color="0.35", lw=0.9, ls=":", zorder=0)
     ax.axhline(0.0, color="0.6", lw=0.9, ls=":", zorder=0)
+    if still is not None:
+        ax.axhline(still, color="0.45", lw=0.9, ls="-.", zorder=0, gid="zero-action")
+        ax.text(
+            0.99,
+            still,
+            f"zero action {still:.2f}",
+            transform=ax.get_yaxis_transform(),
+            ha="right",
+            va="bottom",
+            fontsize=7,
+            color="0.35",
+        )
 
 
 def length_label(name: str, chosen: dict[str, Any]) -> str:

@@ -1,6 +1,7 @@
 """The paper's Figures 1–4 as PNGs, from the sweep results of ``experiments/sweep.py``.
 
-    python experiments/figures.py results results/protocol --out results/figures
+    python experiments/figures.py results results/protocol --out results/figures \
+        --still-policy results/still-policy.json
 
 Inputs are ``<task>.json`` files, or folders holding them (only files named after a task
 are read from a folder). When one task and algorithm appear in several files, a complete
@@ -35,6 +36,11 @@ file                             shows, one panel per task
                                  number of batches of trajectories sampled
 ===============================  ==============================================================
 
+``--still-policy results/still-policy.json`` (``experiments/still_policy.py``'s file) adds,
+on each panel of a task it has, the zero action's level on the panel's scale, dash-dotted
+and labelled: where the control cost is large, doing nothing scores well above random
+(reacher 0.81), and a curve under that line has learned less than holding still.
+
 Every figure is always written, with a panel for every task of the inputs, so the set of
 files is stable: a panel without its data says "not run yet" (and names what is missing),
 a panel with part of it names the missing algorithms in a corner. One line is printed per
@@ -65,11 +71,13 @@ from figure_data import (  # noqa: E402, F401 (names the tests and report.py rea
     evaluation_table,
     gail_learning_rate,
     input_files,
+    load_still_policy,
     load_sweep,
     lr_points,
     normalise,
     published_points,
     select_entries,
+    still_levels,
     task_random_return,
     training_length,
     validate_sweep,
@@ -103,7 +111,9 @@ FIGURE_FILES = (
     "fig3_learning_curves.png",
     "fig4_importance_sampling.png",
 )
-def make_fig1(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
+def make_fig1(
+    selected: dict[str, dict[str, dict[str, Any]]], still: dict[str, float] | None = None
+) -> plt.Figure:
     """Fig. 1: normalised return against the number of expert trajectories, per task."""
     title = "Fig. 1 — normalised return against the number of expert trajectories"
     if not selected:
@@ -149,7 +159,7 @@ def make_fig1(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
         if not drawn[task]:
             not_run(ax, ", ".join(FIG1_ALGOS))
             continue
-        reference_lines(ax)
+        reference_lines(ax, (still or {}).get(task))
         ticks = {float(n) for a in drawn[task] for n in algos[a]["entry"]["table"]}
         ax.set_xticks(sorted(ticks.union(*(sizes for sizes, _ in published.values()))))
         missing(ax, [a for a in FIG1_ALGOS if a not in algos])
@@ -168,7 +178,9 @@ def make_fig1(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
     return fig
 
 
-def make_fig2(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
+def make_fig2(
+    selected: dict[str, dict[str, dict[str, Any]]], still: dict[str, float] | None = None
+) -> plt.Figure:
     """Fig. 2: GAIL's normalised return at the largest size against its discriminator
     learning rate, GMMIL as a band; tasks without ``gail-lr*`` entries say "not run yet"."""
     title = "Fig. 2 — GAIL's sensitivity to its discriminator learning rate"
@@ -212,7 +224,7 @@ def make_fig2(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
             mean, std = pts["gmmil"]
             ax.axhspan(mean - std, mean + std, color=STYLES["gmmil"]["color"], alpha=0.18, lw=0)
             ax.axhline(mean, color=STYLES["gmmil"]["color"], lw=1.6, gid="gmmil")
-        reference_lines(ax)
+        reference_lines(ax, (still or {}).get(task))
         missing(ax, [] if pts["gmmil"] else ["gmmil"])
     handles = [
         handle("gail", label="GAIL (λ = 0), mean ± std over seeds"),
@@ -227,7 +239,9 @@ def _with_curves(algos: dict[str, dict[str, Any]], names: Sequence[str]) -> list
     return [a for a in names if a in algos and "eval_curve" in algos[a]["entry"]]
 
 
-def make_fig3(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
+def make_fig3(
+    selected: dict[str, dict[str, dict[str, Any]]], still: dict[str, float] | None = None
+) -> plt.Figure:
     """Fig. 3: GMMIL's and GAIL's learning curves at the smallest and largest dataset size."""
     title = "Fig. 3 — learning curves, GMMIL against GAIL"
     if not selected:
@@ -265,7 +279,7 @@ def make_fig3(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
                     marker="o" if len(pts["iteration"]) <= 30 else None,
                     ms=3,
                 )
-        reference_lines(ax)
+        reference_lines(ax, (still or {}).get(task))
         missing(ax, [a for a in ("gmmil", "gail") if a not in pairs[task]])
     handles = [  # legends fill columns first: GMMIL on the first row, GAIL on the second
         handle("gmmil", marker=None, label="GMMIL, largest n"),
@@ -279,7 +293,9 @@ def make_fig3(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
     return fig
 
 
-def make_fig4(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
+def make_fig4(
+    selected: dict[str, dict[str, dict[str, Any]]], still: dict[str, float] | None = None
+) -> plt.Figure:
     """Fig. 4: learning curves with several importance-weighted updates per batch (GMMIL-IS,
     GAIL-IS) at the largest dataset size; GMMIL and GAIL (one update) faint."""
     title = "Fig. 4 — several TRPO updates per batch (importance sampling)"
@@ -327,7 +343,7 @@ def make_fig4(selected: dict[str, dict[str, dict[str, Any]]]) -> plt.Figure:
                 draw_curve(
                     ax, pts, STYLES[name]["color"], name, lw=1.2, ls="--", alpha=0.45, shade=False
                 )
-        reference_lines(ax)
+        reference_lines(ax, (still or {}).get(task))
         missing(ax, [a for a in ("gmmil-is", "gail-is") if a not in strong[task]])
     k = "/".join(map(str, updates)) or "several"
     handles = [  # legends fill columns first: GMMIL on the first row, GAIL on the second
@@ -346,9 +362,13 @@ FIGURES = dict(zip(FIGURE_FILES, (make_fig1, make_fig2, make_fig3, make_fig4)))
 
 
 def write_figures(
-    selected: dict[str, dict[str, dict[str, Any]]], out_dir: str | Path
+    selected: dict[str, dict[str, dict[str, Any]]],
+    out_dir: str | Path,
+    still: dict[str, float] | None = None,
 ) -> list[Path]:
-    """Draw the four figures of ``selected`` into ``out_dir`` (created if missing)."""
+    """Draw the four figures of ``selected`` into ``out_dir`` (created if missing); with
+    ``still`` (``{task: normalised level}``, ``still_levels``) the zero action's level on
+    every panel of those tasks."""
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -359,7 +379,7 @@ def write_figures(
     written = []
     for filename, make in FIGURES.items():
         template = "{path}: cannot write: {reason}"
-        path = save_png(make(selected), out / filename, DPI, FigureInputError, template)
+        path = save_png(make(selected, still), out / filename, DPI, FigureInputError, template)
         written.append(path)
     return written
 
@@ -377,6 +397,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("inputs", nargs="+", metavar="INPUT", help="<task>.json files or folders")
     parser.add_argument("--out", default="results/figures", help="folder for the PNGs")
+    parser.add_argument(
+        "--still-policy",
+        metavar="JSON",
+        help="the zero action's returns (experiments/still_policy.py's file, e.g. "
+        "results/still-policy.json): draws that level on each panel of its tasks",
+    )
     return parser
 
 
@@ -385,7 +411,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         sweeps = [(path, load_sweep(path)) for path in input_files(args.inputs)]
         selected = select_entries(sweeps)
-        for path in write_figures(selected, args.out):
+        still = None
+        if args.still_policy:
+            still = still_levels(selected, load_still_policy(args.still_policy))
+        for path in write_figures(selected, args.out, still):
             print(f"wrote {path}")
     except FigureInputError as err:
         print(f"error: {err}", file=sys.stderr)

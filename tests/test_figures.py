@@ -486,6 +486,37 @@ def test_command_line(full_inputs, tmp_path):
     assert bad.stderr.strip() == f"error: {tmp_path / 'nope.json'}: file not found"
 
 
+def test_the_zero_action_level_is_drawn_on_the_panels_of_its_tasks(full_inputs, tmp_path, capsys):
+    still = tmp_path / "still-policy.json"
+    # experiments/still_policy.py's layout; hopper's expert 3000 and random -10 (full_inputs)
+    write(still, dict(tasks=dict(hopper=dict(return_mean=290.0, normalised=0.1)), environment={}))
+    files = figures.input_files(full_inputs)
+    selected = figures.select_entries([(f, figures.load_sweep(f)) for f in files])
+    levels = figures.still_levels(selected, figures.load_still_policy(still))
+    assert levels == pytest.approx({"hopper": 300.0 / 3010.0})  # cartpole has none in the file
+    for make in figures.FIGURES.values():
+        cartpole, hopper = make(selected, levels).axes[:2]
+        line = lines_by_gid(hopper)["zero-action"]
+        np.testing.assert_allclose(line.get_ydata(), [300.0 / 3010.0] * 2)
+        assert "zero action 0.10" in texts(hopper)
+        assert "zero-action" not in lines_by_gid(cartpole) and "zero action" not in texts(cartpole)
+    assert "zero-action" not in lines_by_gid(figures.make_fig1(selected).axes[1])  # not asked for
+
+    out = tmp_path / "figs"
+    args = [*map(str, full_inputs), "--out", str(out), "--still-policy"]
+    assert figures.main([*args, str(still)]) == 0
+    assert all((out / name).is_file() for name in figures.FIGURE_FILES)
+    capsys.readouterr()
+    bad = tmp_path / "bad.json"
+    write(bad, dict(tasks=dict(hopper=dict(normalised=0.1))))
+    assert figures.main([*args, str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {bad}: tasks.hopper.return_mean is missing or not a number"
+    write(bad, dict(task="hopper"))
+    assert figures.main([*args, str(bad)]) == 2
+    assert "not a file of experiments/still_policy.py" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_reads_what_the_real_sweep_writes(tmp_path):
     """A real sweep.py run (GMMIL on cartpole, 2 iterations) goes through figures.py."""
