@@ -50,9 +50,10 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
         curve.append(dict(iteration=p.iteration, train_s=p.train_s, eval_return=ret,
                           eval_return_sampled=sampled, eval_return_mode=mode))  # fmt: skip
         # each chunk's line, so that a run cut at a time limit still shows where it stood
-        print(f"  {config.algo} iteration {p.iteration}: {p.train_s:.1f} s of training, "
-              f"return {mode:.1f} mode, {sampled:.1f} sampled (target {target_return:.1f})",
-              flush=True)  # fmt: skip
+        wall = time.perf_counter() - t0  # less train_s: init, compiles and evaluations
+        print(f"  {config.algo} iteration {p.iteration}: {p.train_s:.1f} s of training "
+              f"({wall:.1f} s since init began), return {mode:.1f} mode, {sampled:.1f} sampled "
+              f"(target {target_return:.1f})", flush=True)  # fmt: skip
         if ret >= target_return:
             reached = dict(
                 iteration=p.iteration, env_steps=p.iteration * config.batch_size, train_s=p.train_s
@@ -60,6 +61,8 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
             return True
         return False
 
+    print(f"  {config.algo} compiling a {trainer.chunk_size}-iteration chunk and the "
+          "evaluation, then training: a line per chunk", flush=True)  # fmt: skip
     loop = run_chunks(
         trainer,
         state,

@@ -217,7 +217,7 @@ def test_budget_takes_the_trainers_iteration_rate_where_it_is_faster(capsys, mon
     assert budget.budget("hopper", iteration, None, seeds=3)["env_s"] < env_only / 2
 
 
-def test_time_to_score_scores_the_mode_or_the_samples_and_keeps_both():
+def test_time_to_score_scores_the_mode_or_the_samples_and_keeps_both(capsys):
     """benchmarks/time_to_score.py on a tiny cartpole run: the target is judged on the figure
     ``on`` names (the curve's ``eval_return`` is that one of the two it keeps); a target below
     any return is reached at the first chunk, one above every return never."""
@@ -230,8 +230,18 @@ def test_time_to_score_scores_the_mode_or_the_samples_and_keeps_both():
         got = tts.time_to_target(config, -1e9, 2, on)
         assert got["scored_on"] == on and got["reached"]["iteration"] == 1
         assert [p["eval_return"] for p in got["curve"]] == [p[key] for p in got["curve"]]
+    capsys.readouterr()
     never = tts.time_to_target(config, 1e9, 2, "mode")
     assert never["reached"] is None and len(never["curve"]) == 2
+    # a line before the chunk's compile and one per chunk, so a cut run shows where it stood
+    printed = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in printed] == [
+        "  gmmil init (its first rollout compiled and run)",
+        "  gmmil compiling a 1-iteration chunk and the evaluation, then training",
+        "  gmmil iteration 1",
+        "  gmmil iteration 2",
+    ]
+    assert all("s since init began" in line for line in printed[2:])
     with pytest.raises(ValueError, match="mode"):
         tts.time_to_target(config, 0.0, 2, "best")
 
