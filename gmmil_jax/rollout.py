@@ -107,25 +107,36 @@ def random_act_fn(env: BatchedEnv) -> ActFn:
 def evaluate(env: BatchedEnv, act: ActFn, key: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Returns and lengths ``[E]`` of the first episode of each of ``E = env.num_envs`` copies.
 
-    Every copy starts from a fresh reset and runs ``env.max_episode_steps`` steps, so each
-    finishes at least one episode (by termination or by the time limit).
+    Every copy starts from a fresh reset and steps until its first episode ends (by
+    termination or by the time limit ``T = env.max_episode_steps``), under a
+    ``lax.while_loop`` that stops once every copy has finished: nothing after a copy's
+    first episode is read, and a falling policy's episodes end long before ``T`` (hopper's
+    untrained one after ~150 of 1,000 steps), which on an accelerator, where each step of
+    the loop costs its latency whatever the batch, is most of an evaluation's time. Step
+    ``t`` draws its action with ``keys[t]`` of ``split(k_run, T)``, the keys of a
+    full-length scan, so the numbers are those of stepping all ``T`` steps
+    (``record_episodes``; under ``vmap`` the loop runs until every run has finished).
     """
     k_reset, k_run = jax.random.split(key)
     state = env.reset(k_reset)
     n = env.num_envs
+    keys = jax.random.split(k_run, env.max_episode_steps)
 
-    def step(carry, key):
-        state, returns, lengths, finished = carry
-        nxt = env.step(state, act(key, state.obs))
+    def running(carry):
+        t, _, _, _, finished = carry
+        return (t < env.max_episode_steps) & ~jnp.all(finished)
+
+    def step(carry):
+        t, state, returns, lengths, finished = carry
+        nxt = env.step(state, act(keys[t], state.obs))
         first = (nxt.done > 0) & ~finished
         returns = jnp.where(first, nxt.metrics["episode_return"], returns)
         lengths = jnp.where(first, nxt.metrics["episode_length"], lengths)
-        return (nxt, returns, lengths, finished | (nxt.done > 0)), None
+        return t + 1, nxt, returns, lengths, finished | (nxt.done > 0)
 
-    init = (state, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.float32), jnp.zeros(n, bool))
-    (_, returns, lengths, _), _ = jax.lax.scan(
-        step, init, jax.random.split(k_run, env.max_episode_steps)
-    )
+    zeros = jnp.zeros(n, jnp.float32)
+    init = (jnp.int32(0), state, zeros, zeros, jnp.zeros(n, bool))
+    _, _, returns, lengths, _ = jax.lax.while_loop(running, step, init)
     return returns, lengths
 
 

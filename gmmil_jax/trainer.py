@@ -330,12 +330,26 @@ class Trainer:
 
     def evaluate_modes_one(self, state: TrainState, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """True-reward returns ``([E], [E])`` of sampled actions and of the policy's mode
-        (the released GAIL pipeline scores the mode), from the same reset states."""
-        out = []
-        for deterministic in (False, True):
-            act = policy_act_fn(self.policy, state.policy_params, state.obs_stats, deterministic)
-            out.append(evaluate(self.eval_env, act, key)[0])
-        return tuple(out)
+        (the released GAIL pipeline scores the mode), from the same reset states.
+
+        The two evaluations are one ``vmap`` over the pair (each copy plays
+        ``where(mode, mode action, sampled action)``), so they step together: the
+        environments are stepped in ``max`` of the two evaluations' lengths, not their
+        sum, which on an accelerator (where a step's cost is its latency) halves the
+        evaluation; the numbers are those of two separate ``evaluate`` calls.
+        """
+        params, stats = state.policy_params, state.obs_stats
+        sampled = policy_act_fn(self.policy, params, stats, False)
+        mode = policy_act_fn(self.policy, params, stats, True)
+
+        def one(deterministic: jax.Array) -> jax.Array:
+            def act(k, obs):
+                return jnp.where(deterministic, mode(k, obs), sampled(k, obs))
+
+            return evaluate(self.eval_env, act, key)[0]
+
+        both = jax.vmap(one)(jnp.array([False, True]))
+        return both[0], both[1]
 
 
 def _global_array(x: Any, sharding: jax.sharding.Sharding) -> jax.Array:

@@ -94,6 +94,48 @@ def test_evaluate_and_record_agree_on_first_episodes():
     assert 12 < float(returns.mean()) < 35
 
 
+class _CountingEnv:
+    """``env`` whose every batched step is counted on the host (``jax.debug.callback``)."""
+
+    def __init__(self, env):
+        self.env, self.steps = env, 0
+        self.num_envs, self.max_episode_steps = env.num_envs, env.max_episode_steps
+
+    def _count(self):
+        self.steps += 1
+
+    def reset(self, key):
+        return self.env.reset(key)
+
+    def step(self, state, action):
+        jax.debug.callback(self._count)
+        return self.env.step(state, action)
+
+
+def test_evaluate_stops_once_every_first_episode_ended_and_keeps_the_full_scans_numbers():
+    """evaluate's while loop against record_episodes' full 200-step scan: the same returns
+    and lengths (the same per-step keys), alone and vmapped over runs, in as many steps as
+    the longest first episode, not the time limit."""
+    counting = _CountingEnv(envs.make("cartpole", num_envs=16))
+    act = random_act_fn(counting.env)
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    returns, lengths = jax.jit(lambda k: evaluate(counting, act, k))(keys[0])
+    jax.effects_barrier()
+    rec = jax.jit(lambda k: record_episodes(counting.env, act, k))(keys[0])
+    np.testing.assert_array_equal(np.asarray(returns), np.asarray(rec["returns"]))
+    np.testing.assert_array_equal(np.asarray(lengths), np.asarray(rec["lengths"]))
+    longest = int(np.max(np.asarray(lengths)))
+    assert longest < 200 and counting.steps == longest  # random cartpole: ~22 steps
+    counting.steps = 0
+    both = jax.jit(jax.vmap(lambda k: evaluate(counting, act, k)))(keys)
+    jax.effects_barrier()
+    for i, k in enumerate(keys):
+        alone = jax.jit(lambda k: record_episodes(counting.env, act, k))(k)
+        np.testing.assert_array_equal(np.asarray(both[0][i]), np.asarray(alone["returns"]))
+        np.testing.assert_array_equal(np.asarray(both[1][i]), np.asarray(alone["lengths"]))
+    assert counting.steps == int(np.max(np.asarray(both[1])))  # until every run has finished
+
+
 def test_brax_training_wrappers_accept_the_raw_tasks():
     from brax.envs.wrappers import training
 
