@@ -8,7 +8,10 @@ first episode has ended: ``max`` of the episodes' lengths steps. Before, each wa
 ``lax.scan`` of the full time limit ``T`` (``full_scan_modes`` below, that code): ``2 T``
 steps whatever the policy. This times both on the trainer's initial policy (an untrained
 policy: on the locomotion tasks it falls within a few hundred steps, as every policy does
-early in training), checks that they return the same numbers, and reports their compile
+early in training), checks that they return the same numbers to float32 rounding (the
+batched pair may round the policy and the returns' sums differently in the last bit; the
+largest difference is reported, and more than ``rtol`` 1e-5 + ``atol`` 1e-3 stops the
+script: that is a bug, not rounding), and reports their compile
 seconds, best-of-``--repeats`` wall and process-CPU seconds, the steps each stepped and the
 ratios. Where every episode lasts the whole limit (a trained walker) the pair alone is left:
 at most 2×, and less on the host engine, where a step's cost is its work, not its latency.
@@ -99,9 +102,11 @@ def main() -> None:
         cpu = best_cpu_time(compiled, state, eval_keys, repeats=args.repeats)
         rows[name] = dict(compile_s=compile_s, wall_s=wall, cpu_s=cpu)
         say(f"  {name}: compile {compile_s:.1f} s, wall {wall:.3f} s, cpu {cpu:.3f} s")
-    same = all(np.array_equal(a, b) for a, b in zip(outputs["while_pair"], outputs["full_scans"]))
+    pairs = list(zip(outputs["while_pair"], outputs["full_scans"]))
+    diff = max(float(np.max(np.abs(a - b))) for a, b in pairs)
+    same = all(np.allclose(a, b, rtol=1e-5, atol=1e-3) for a, b in pairs)
     if not same:
-        raise SystemExit("the two evaluations disagree: the while loop is not the full scan")
+        raise SystemExit(f"the two evaluations disagree by up to {diff:g} in a return: a bug")
     # the while loop steps until the longest first episode of either evaluation has ended
     lengths = _first_episode_lengths(trainer, state, eval_keys)
     rows["while_pair"]["steps"] = int(lengths.max())
@@ -111,9 +116,9 @@ def main() -> None:
         cpu=rows["full_scans"]["cpu_s"] / rows["while_pair"]["cpu_s"],
         steps=rows["full_scans"]["steps"] / rows["while_pair"]["steps"],
     )
-    say(f"  same returns: {same}; steps {rows['while_pair']['steps']} against "
-        f"{rows['full_scans']['steps']}; full scans / while pair: wall {ratios['wall']:.2f}x, "
-        f"cpu {ratios['cpu']:.2f}x")  # fmt: skip
+    say(f"  same returns to rounding (largest difference {diff:.2g}); steps "
+        f"{rows['while_pair']['steps']} against {rows['full_scans']['steps']}; full scans / "
+        f"while pair: wall {ratios['wall']:.2f}x, cpu {ratios['cpu']:.2f}x")  # fmt: skip
     write_result(
         args.out,
         f"evaluation-{args.env}",
@@ -122,6 +127,7 @@ def main() -> None:
         rows=rows,
         ratios=ratios,
         same_returns=same,
+        max_abs_difference=diff,
         mean_return=dict(zip(("sampled", "mode"), map(float, map(np.mean, outputs["while_pair"])))),
         max_first_episode_length=int(lengths.max()),
         time_limit=limit,

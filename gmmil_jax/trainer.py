@@ -336,7 +336,10 @@ class Trainer:
         ``where(mode, mode action, sampled action)``), so they step together: the
         environments are stepped in ``max`` of the two evaluations' lengths, not their
         sum, which on an accelerator (where a step's cost is its latency) halves the
-        evaluation; the numbers are those of two separate ``evaluate`` calls.
+        evaluation. The numbers are those of two separate ``evaluate`` calls to float32
+        rounding: batched, the policy and the returns' sums may round differently in the
+        last bit (hopper, 3 runs × 50 episodes: ≤ 2e-4 in returns of ~150; cartpole's are
+        exact), which ``benchmarks/evaluation.py`` checks and reports.
         """
         params, stats = state.policy_params, state.obs_stats
         sampled = policy_act_fn(self.policy, params, stats, False)

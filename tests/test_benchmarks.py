@@ -267,8 +267,8 @@ def test_a_file_of_several_calls_names_each_calls_device_and_the_budget_reads_it
 
 def test_evaluation_benchmark_checks_the_while_pair_against_the_full_scans(tmp_path, monkeypatch):
     """benchmarks/evaluation.py on cartpole (200-step limit): the script's own copy of the
-    old full-length scans returns what ``Trainer.evaluate_modes`` does (it would stop
-    otherwise), and the pair steps as long as its longest first episode, under 2 × 200."""
+    old full-length scans returns what ``Trainer.evaluate_modes`` does (it stops on more
+    than rounding), and the pair steps as long as its longest first episode, under 2 × 200."""
     evaluation = load_script("benchmarks/evaluation.py")
     argv = ["evaluation.py", "--env", "cartpole", "--episodes", "6", "--seeds", "2",
             "--repeats", "1", "--out", str(tmp_path)]  # fmt: skip
@@ -277,6 +277,7 @@ def test_evaluation_benchmark_checks_the_while_pair_against_the_full_scans(tmp_p
     (path,) = tmp_path.glob("evaluation-cartpole-*.json")
     doc = json.loads(path.read_text())
     assert doc["same_returns"] is True and doc["time_limit"] == 200
+    assert doc["max_abs_difference"] == 0.0  # cartpole's integer-valued returns: exact
     steps = doc["rows"]["while_pair"]["steps"]
     assert steps == doc["max_first_episode_length"] and 0 < steps < 200  # random cartpole
     assert doc["rows"]["full_scans"]["steps"] == 400
