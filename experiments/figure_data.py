@@ -193,30 +193,28 @@ def validate_sweep(result: Any, path: Path) -> dict[str, Any]:
     return result
 
 
-def load_sweep(path: str | Path) -> dict[str, Any]:
-    """The validated sweep result in ``path`` (a ``<task>.json`` file)."""
-    path = Path(path)
+def _read_json(path: Path) -> Any:
+    """The JSON in ``path``; a ``FigureInputError`` naming it if missing, unreadable or not JSON."""
     _check(path.is_file(), path, "file not found")
     try:
-        result = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as err:
         raise FigureInputError(f"{path}: cannot read: {err}") from None
     except ValueError as err:
         raise FigureInputError(f"{path}: not JSON: {err}") from None
-    return validate_sweep(result, path)
+
+
+def load_sweep(path: str | Path) -> dict[str, Any]:
+    """The validated sweep result in ``path`` (a ``<task>.json`` file)."""
+    path = Path(path)
+    return validate_sweep(_read_json(path), path)
 
 
 def load_still_policy(path: str | Path) -> dict[str, float]:
     """``{task: return}``: the zero action's mean return per task from the file
     ``experiments/still_policy.py`` writes (``{"tasks": {task: {"return_mean": R, ...}}}``)."""
     path = Path(path)
-    _check(path.is_file(), path, "file not found")
-    try:
-        result = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as err:
-        raise FigureInputError(f"{path}: cannot read: {err}") from None
-    except ValueError as err:
-        raise FigureInputError(f"{path}: not JSON: {err}") from None
+    result = _read_json(path)
     tasks = result.get("tasks") if isinstance(result, dict) else None
     _check(
         isinstance(tasks, dict) and bool(tasks),
