@@ -20,17 +20,12 @@ One JSON file under ``--out``.
 
 from __future__ import annotations
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-from common import (
-    best_cpu_time,
-    best_time,
-    compile_timed,
-    say,
-    script_parser,
-    write_result,
-)
+from common import compile_timed, say, script_parser, write_result
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
@@ -74,6 +69,17 @@ def full_scan_modes(trainer: Trainer):
     return jax.vmap(one)
 
 
+def best_wall_and_cpu(fn, args, repeats: int) -> tuple[float, float]:
+    """The best wall and the best process-CPU seconds over ``repeats`` calls of ``fn(*args)``
+    (both clocks on the same calls: a full-length scan on an accelerator costs minutes)."""
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        jax.block_until_ready(fn(*args))
+        wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+    return wall, cpu
+
+
 def main() -> None:
     parser = script_parser(__doc__)
     parser.add_argument("--env", default="hopper")
@@ -97,9 +103,8 @@ def main() -> None:
     for name, fn in (("while_pair", jax.vmap(trainer.evaluate_modes_one)),
                      ("full_scans", full_scan_modes(trainer))):  # fmt: skip
         compiled, compile_s = compile_timed(fn, state, eval_keys)
-        outputs[name] = [np.asarray(x) for x in compiled(state, eval_keys)]
-        wall = best_time(compiled, state, eval_keys, repeats=args.repeats)
-        cpu = best_cpu_time(compiled, state, eval_keys, repeats=args.repeats)
+        outputs[name] = [np.asarray(x) for x in compiled(state, eval_keys)]  # and warm-up
+        wall, cpu = best_wall_and_cpu(compiled, (state, eval_keys), args.repeats)
         rows[name] = dict(compile_s=compile_s, wall_s=wall, cpu_s=cpu)
         say(f"  {name}: compile {compile_s:.1f} s, wall {wall:.3f} s, cpu {cpu:.3f} s")
     pairs = list(zip(outputs["while_pair"], outputs["full_scans"]))
