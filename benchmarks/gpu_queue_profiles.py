@@ -69,8 +69,12 @@ def profile(name: str, work: Path) -> dict:
                    task, "--algo", algo, "--out", str(bench / f"profile-{algo}" / task)])
                   for algo in ("gmmil", "gail") for task in ("hopper", "humanoid")),
                 # Issue 19's "GMMIL hopper to 0.9 normalised in ≤ 3 minutes": one seed from 25
-                # trajectories, scored on the mode as the tables are, compile apart.
-                ("time-to-score.hopper", 540, ["benchmarks/time_to_score.py", "--env", "hopper",
+                # trajectories, scored on the mode as the tables are, compile apart. Session 32
+                # (H100) was cut at 540 s after 10 iterations: init 48 s, compiles ~107 s, 3.75 s
+                # an iteration, and ~105 s per evaluation pair (two 1,000-step scans; since then
+                # a while loop to the longest episode, the pair stepped together). The CPU's
+                # curve from 25 first reaches 0.9 at 25-30 iterations: ~600 s at the new rates.
+                ("time-to-score.hopper", 600, ["benchmarks/time_to_score.py", "--env", "hopper",
                  "--algos", "gmmil", "--score", "0.9", "--on", "mode", "--num-trajs", "25",
                  "--chunk-size", "5", "--max-iterations", "100", "--out",
                  str(bench / "tts" / "hopper")]),
