@@ -335,8 +335,9 @@ class Trainer:
         The two evaluations are one ``vmap`` over the pair (each copy plays
         ``where(mode, mode action, sampled action)``), so they step together: the
         environments are stepped in ``max`` of the two evaluations' lengths, not their
-        sum, which on an accelerator (where a step's cost is its latency) halves the
-        evaluation. The numbers are those of two separate ``evaluate`` calls to float32
+        sum; on an accelerator, where a step costs mostly its latency whatever the batch,
+        that is up to half the evaluation's time (session 32's H100: ~105 s for hopper's
+        two 1,000-step evaluations; the pair itself not yet timed there). The numbers are those of two separate ``evaluate`` calls to float32
         rounding: batched, the policy and the returns' sums may round differently in the
         last bit (hopper, 3 runs × 50 episodes: ≤ 2e-4 in returns of ~150; cartpole's are
         exact), which ``benchmarks/evaluation.py`` checks and reports.
