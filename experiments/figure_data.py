@@ -233,12 +233,12 @@ def still_levels(
     selected: dict[str, dict[str, dict[str, Any]]], still_returns: dict[str, float]
 ) -> dict[str, float]:
     """``{task: level}``: the zero action's return on each selected task that has one,
-    normalised with the expert and random returns of the task's longest-trained file (as
-    ``task_random_return``), so that the line sits on the same scale as the panel."""
+    normalised with the expert and random returns of the task's longest-trained file
+    (``longest_trained``), so that the line sits on the same scale as the panel."""
     levels = {}
     for task, algos in selected.items():
         if task in still_returns and algos:
-            chosen = max(algos.values(), key=lambda c: c["file_rank"])
+            chosen = longest_trained(algos)
             levels[task] = float(normalise(still_returns[task], chosen["expert"], chosen["random"]))
     return levels
 
@@ -436,7 +436,14 @@ def task_random_return(algos: dict[str, dict[str, Any]]) -> float | None:
     None without any entry."""
     if not algos:
         return None
-    return max(algos.values(), key=lambda c: c["file_rank"])["random"]
+    return longest_trained(algos)["random"]
+
+
+def longest_trained(algos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The chosen entry of a task (non-empty ``algos``) whose file trained longest: its
+    expert and random returns normalise what is drawn beside the entries (the published
+    rows, the zero action's level)."""
+    return max(algos.values(), key=lambda c: c["file_rank"])
 
 
 def normalise(raw: Any, expert: float, random: float) -> np.ndarray:
