@@ -29,35 +29,39 @@ from common import compile_timed, say, script_parser, write_result
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
-from gmmil_jax.rollout import evaluate, policy_act_fn
+from gmmil_jax.rollout import policy_act_fn
 from gmmil_jax.runs import environment_info
 from gmmil_jax.trainer import Trainer, seed_keys
 
 
 def full_scan_evaluate(env, act, key):
-    """The evaluation before session 32: returns ``[E]`` after a ``lax.scan`` of all
-    ``T = env.max_episode_steps`` steps, keeping each copy's first episode."""
+    """The evaluation before session 32: returns and lengths ``[E]`` after a ``lax.scan``
+    of all ``T = env.max_episode_steps`` steps, keeping each copy's first episode."""
     k_reset, k_run = jax.random.split(key)
     state = env.reset(k_reset)
     n = env.num_envs
 
     def step(carry, k):
-        state, returns, finished = carry
+        state, returns, lengths, finished = carry
         nxt = env.step(state, act(k, state.obs))
         first = (nxt.done > 0) & ~finished
         returns = jnp.where(first, nxt.metrics["episode_return"], returns)
-        return (nxt, returns, finished | (nxt.done > 0)), None
+        lengths = jnp.where(first, nxt.metrics["episode_length"], lengths)
+        return (nxt, returns, lengths, finished | (nxt.done > 0)), None
 
-    init = (state, jnp.zeros(n, jnp.float32), jnp.zeros(n, bool))
-    (_, returns, _), _ = jax.lax.scan(step, init, jax.random.split(k_run, env.max_episode_steps))
-    return returns
+    zeros = jnp.zeros(n, jnp.float32)
+    init = (state, zeros, zeros, jnp.zeros(n, bool))
+    keys = jax.random.split(k_run, env.max_episode_steps)
+    (_, returns, lengths, _), _ = jax.lax.scan(step, init, keys)
+    return returns, lengths
 
 
 def full_scan_modes(trainer: Trainer):
-    """``(states [S], keys [S, 2]) -> (sampled [S, E], mode [S, E])``: two full-length scans."""
+    """``(states [S], keys [S, 2]) -> (sampled [S, E], mode [S, E], their first episodes'
+    lengths [S, E] and [S, E])``: two full-length scans."""
 
     def one(state, key):
-        return tuple(
+        (r_s, l_s), (r_m, l_m) = (
             full_scan_evaluate(
                 trainer.eval_env,
                 policy_act_fn(trainer.policy, state.policy_params, state.obs_stats, det),
@@ -65,6 +69,7 @@ def full_scan_modes(trainer: Trainer):
             )
             for det in (False, True)
         )
+        return r_s, r_m, l_s, l_m
 
     return jax.vmap(one)
 
@@ -107,13 +112,14 @@ def main() -> None:
         wall, cpu = best_wall_and_cpu(compiled, (state, eval_keys), args.repeats)
         rows[name] = dict(compile_s=compile_s, wall_s=wall, cpu_s=cpu)
         say(f"  {name}: compile {compile_s:.1f} s, wall {wall:.3f} s, cpu {cpu:.3f} s")
-    pairs = list(zip(outputs["while_pair"], outputs["full_scans"]))
+    pairs = list(zip(outputs["while_pair"], outputs["full_scans"][:2]))  # the returns
     diff = max(float(np.max(np.abs(a - b))) for a, b in pairs)
     same = all(np.allclose(a, b, rtol=1e-5, atol=1e-3) for a, b in pairs)
     if not same:
         raise SystemExit(f"the two evaluations disagree by up to {diff:g} in a return: a bug")
     # the while loop steps until the longest first episode of either evaluation has ended
-    lengths = _first_episode_lengths(trainer, state, eval_keys)
+    # (the full scans' lengths: the same episodes, to the rounding checked above)
+    lengths = np.stack(outputs["full_scans"][2:])
     rows["while_pair"]["steps"] = int(lengths.max())
     rows["full_scans"]["steps"] = 2 * limit
     ratios = dict(
@@ -137,24 +143,6 @@ def main() -> None:
         max_first_episode_length=int(lengths.max()),
         time_limit=limit,
     )
-
-
-def _first_episode_lengths(trainer: Trainer, state, eval_keys) -> np.ndarray:
-    """``[S, 2, E]``: the first episodes' lengths of the sampled and the mode evaluation."""
-
-    def one(state, key):
-        return jnp.stack(
-            [
-                evaluate(
-                    trainer.eval_env,
-                    policy_act_fn(trainer.policy, state.policy_params, state.obs_stats, det),
-                    key,
-                )[1]
-                for det in (False, True)
-            ]
-        )
-
-    return np.asarray(jax.jit(jax.vmap(one))(state, eval_keys))
 
 
 if __name__ == "__main__":
