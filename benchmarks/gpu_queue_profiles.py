@@ -50,6 +50,9 @@ def profile(name: str, work: Path) -> dict:
             # 240 demonstrations (190 s, ~0.4 GB, too large to carry) and the trainer's init
             # (103 s); throughput.humanoid at the 408 s the budget left it (rollout 106 s).
             # Humanoid's profiles get 600 s; the demonstrations are cached for later items.
+            # throughput.humanoid was cut inside its B = 1,000 row in four holds (sessions 29,
+            # 31, 32, 33: rollout compiles 65-132 s): --resume keeps a timed rollout for the
+            # next hold on the same card, which then times only the iteration.
             bench=[
                 *((f"env-throughput.{task}", 420 if task == "humanoid" else 300,
                    ["benchmarks/env_throughput.py", "--env", task, "--num-envs", "1000",
@@ -62,7 +65,7 @@ def profile(name: str, work: Path) -> dict:
                  str(bench / "d14")]),
                 *((f"throughput.{task}", 540, ["benchmarks/throughput.py", "--env", task,
                    "--num-envs", "1000", "4000", "--rollout-length", "50", "--chunk", "2",
-                   "--repeats", "2", "--out", str(bench / "trainer" / task)])
+                   "--repeats", "2", "--resume", "--out", str(bench / "trainer" / task)])
                   for task in ("hopper", "humanoid")),
                 *((f"profile-{algo}.{task}", 600 if task == "humanoid" else 360,
                    ["benchmarks/profile_iteration.py", "--env",
@@ -78,10 +81,16 @@ def profile(name: str, work: Path) -> dict:
                  "--algos", "gmmil", "--score", "0.9", "--on", "mode", "--num-trajs", "25",
                  "--chunk-size", "5", "--max-iterations", "100", "--out",
                  str(bench / "tts" / "hopper")]),
+                # Session 33 (H100): hopper's time to 0.9 spent 217 s compiling the chunk and the
+                # evaluation, one after the other, against 113 s of training; run_chunks now
+                # compiles them side by side. This measures both ways in fresh processes
+                # (from the state's shapes: no init), the sequential one first.
+                ("compile-overlap.hopper", 480, ["benchmarks/compile_overlap.py", "--env",
+                 "hopper", "--out", str(bench / "compile" / "hopper")]),
             ],  # fmt: skip
             bench_steps=os.environ.get(
                 "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "
-                "profile-gail time-to-score").split(),  # a short hold: e.g. QUEUE_BENCH=witness
+                "profile-gail time-to-score compile-overlap").split(),  # a short hold: e.g. QUEUE_BENCH=witness
             sweep_tasks=os.environ.get(
                 "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
             ).split(),
@@ -127,7 +136,7 @@ def profile(name: str, work: Path) -> dict:
                  "--repeats", "1", "--out", str(bench)]),
                 ("throughput", 120, ["benchmarks/throughput.py", "--env", "cartpole",
                  "--num-envs", "4", "--rollout-length", "10", "--chunk", "1", "--repeats", "1",
-                 "--out", str(bench)]),
+                 "--resume", "--out", str(bench)]),
                 ("profile-gmmil", 120, ["benchmarks/profile_iteration.py", "--env", "cartpole",
                  "--algo", "gmmil", "--num-envs", "4", "--rollout-length", "10",
                  "--repeats", "1", "--out", str(bench)]),

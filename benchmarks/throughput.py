@@ -6,17 +6,22 @@ For each batch size B (environments per run) it times, after compilation,
 - ``rollout``: T steps of the batched env with the policy sampling actions,
 - ``iteration``: a whole compiled chunk (rollout, GAE, TRPO step, value fit),
 and writes one JSON file with device, versions, commit, compile times and steps/s (after
-every batch size, so that a run cut at its time limit keeps what it measured).
+every measurement, so that a run cut at its time limit keeps what it measured: a batch size
+whose rollout is timed but whose iteration is not waits under ``pending``). ``--resume``
+reads that file back (same card: the device is in its name) and measures only what it lacks,
+so a batch size too slow to compile in one sitting (humanoid's, on a GPU) ends over two.
 Speed is reported as a ratio within one run (iteration ÷ rollout); absolute numbers
 depend on the machine.
 """
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import jax
-from common import best_time, say, script_parser, write_result
+from common import best_time, result_path, say, script_parser, write_result
 
 from gmmil_jax import envs
 from gmmil_jax.config import preset
@@ -66,6 +71,24 @@ def bench_iteration(task: str, num_envs: int, length: int, chunk: int, repeats: 
     )
 
 
+def resumable(path: Path, args) -> tuple[list[dict], dict[str, dict]]:
+    """``(rows, pending)`` from an earlier run's JSON at ``path`` when its rollout length,
+    chunk and repeats are this run's; ``pending`` maps ``"<task>/<B>"`` to a timed rollout
+    whose iteration is still to be measured. Nothing (``[], {}``) when absent or different."""
+    if not path.is_file():
+        return [], {}
+    try:
+        prev = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        say(f"{path} is not readable JSON (a run cut while writing?); measuring afresh")
+        return [], {}
+    same = ("rollout_length", "chunk", "repeats")
+    if any(prev.get("args", {}).get(k) != getattr(args, k) for k in same):
+        say(f"{path} was measured with other {', '.join(same)}; measuring afresh")
+        return [], {}
+    return list(prev.get("results", [])), dict(prev.get("pending", {}))
+
+
 def main() -> None:
     p = script_parser(__doc__)
     p.add_argument("--env", nargs="+", default=["cartpole"], help="tasks")
@@ -73,13 +96,33 @@ def main() -> None:
     p.add_argument("--rollout-length", type=int, default=100, help="steps T per env per iteration")
     p.add_argument("--chunk", type=int, default=5, help="iterations per timed chunk")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats (best kept)")
+    p.add_argument(
+        "--resume", action="store_true",
+        help="keep what this card's JSON in --out already holds and measure the rest",
+    )  # fmt: skip
     args = p.parse_args()
     info = environment_info()
-    results = []
+    path = result_path(args.out, "throughput", info)
+    results, pending = resumable(path, args) if args.resume else ([], {})
+
+    def save() -> None:
+        write_result(args.out, "throughput", info, args, quiet=True, results=results,
+                     pending=pending)  # fmt: skip
+
+    done = {(row["task"], row["num_envs"]) for row in results}
     for task in args.env:
         for b in args.num_envs:
-            say(f"{task} B={b}: rollout")
-            r = bench_rollout(task, b, args.rollout_length, args.repeats)
+            if (task, b) in done:
+                say(f"{task} B={b}: already in {path.name}, skipped")
+                continue
+            r = pending.get(f"{task}/{b}")
+            if r is None:
+                say(f"{task} B={b}: rollout")
+                r = bench_rollout(task, b, args.rollout_length, args.repeats)
+                pending[f"{task}/{b}"] = r
+                save()
+            else:
+                say(f"{task} B={b}: rollout from {path.name}")
             say(f"  rollout: compile {r['compile_s']:.1f} s, {r['steps_per_s']:,.0f} steps/s")
             it = bench_iteration(task, b, args.rollout_length, args.chunk, args.repeats)
             row = dict(
@@ -91,14 +134,16 @@ def main() -> None:
                 iteration_over_rollout=it["steps_per_s"] / r["steps_per_s"],
             )
             results.append(row)
+            del pending[f"{task}/{b}"]
             print(
                 f"{task:<12} B={b:<6} rollout {r['steps_per_s']:>12,.0f} steps/s   "
-                f"iteration {it['steps_per_s']:>10,.0f} steps/s   ratio {row['iteration_over_rollout']:.2f}   "
+                f"iteration {it['steps_per_s']:>10,.0f} steps/s   "
+                f"ratio {row['iteration_over_rollout']:.2f}   "
                 f"(compile {r['compile_s']:.1f} s / {it['compile_s']:.1f} s)",
                 flush=True,
             )
-            # after every row, so that a run cut at its time limit keeps what it measured
-            path = write_result(args.out, "throughput", info, args, quiet=True, results=results)
+            save()
+    save()
     print(f"wrote {path}")
 
 

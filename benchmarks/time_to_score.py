@@ -70,7 +70,6 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
         deadlines=[Deadline.chunks(max_iterations // trainer.chunk_size)],
         hooks=[target],
         check_finite=False,
-        compile_evaluation=True,  # compile the evaluation too
     )
     compile_s = init_s + loop.compile_s
     return dict(

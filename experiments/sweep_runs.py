@@ -219,7 +219,7 @@ class SweepBook:
         ret, ret_det = loop.eval_returns, loop.eval_returns_deterministic
         if ret is None:  # resumed after the last chunk: the same evaluation as that chunk's
             last = len(curves["eval_return"]) - 1
-            ret, ret_det = trainer.evaluate_modes(loop.state, fold_keys(eval_keys, last))
+            ret, ret_det = loop.evaluate(loop.state, fold_keys(eval_keys, last))
         return dict(
             final_returns=np.asarray(ret),
             final_returns_deterministic=np.asarray(ret_det),

@@ -27,6 +27,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -115,8 +116,9 @@ def kept_checkpoint() -> str:
     return "" if step is None else f" ({path} keeps its checkpoint at iteration {step})"
 
 
-def interrupted_line() -> str:
-    """The one line a Ctrl-C prints: what is kept and how to go on.
+def interrupted_line(saved_step: Callable[[Path], int | None] = _saved_step) -> str:
+    """The one line a Ctrl-C prints: what is kept and how to go on (``saved_step(run)``:
+    the run's last checkpoint; the watcher passes one it began reading at the signal).
 
     Interrupted while the task is built or the first programs compile, the run folder
     holds only its claim (``runs.CLAIM_FILE``, this process's): it is removed, so that the
@@ -127,7 +129,7 @@ def interrupted_line() -> str:
     path = _RUN[0]
     if path is None:
         return INTERRUPTED
-    step = _saved_step(path)
+    step = saved_step(path)
     if step is not None:
         return (
             f"interrupted: {path} keeps its checkpoint at iteration {step}; continue with "
@@ -182,14 +184,28 @@ def answer_ctrl_c(grace_s: float = CTRL_C_GRACE_S) -> None:
         while True:
             data = read_end.recv(64)
             if signal.SIGINT in data:
+                # The checkpoint folder is read from the signal on (read only: the line
+                # itself, which may remove a bare claim, waits for the grace), so that a
+                # busy interpreter (a second thread compiling) has the grace to answer in.
+                found: list[int | None] = []
+                run = _RUN[0] if _RUN else None
+                probe = threading.Thread(
+                    target=lambda: found.append(_saved_step(run)), daemon=True
+                )
+                probe.start()
                 time.sleep(grace_s)
                 if not _ANSWERED.is_set():  # else the main thread said it already
                     # Reading the checkpoint folder must not hold up the exit (a lock
-                    # of the blocked main thread): the generic line after a second.
+                    # of the blocked main thread): the generic line a second later.
                     line = [INTERRUPTED]
-                    reader = threading.Thread(
-                        target=lambda: line.__setitem__(0, interrupted_line()), daemon=True
-                    )
+
+                    def read() -> None:
+                        probe.join()
+                        line[0] = interrupted_line(
+                            lambda path: found[0] if path == run else _saved_step(path)
+                        )
+
+                    reader = threading.Thread(target=read, daemon=True)
                     reader.start()
                     reader.join(1.0)
                     print(line[0], file=sys.stderr, flush=True)

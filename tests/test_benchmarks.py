@@ -282,3 +282,75 @@ def test_evaluation_benchmark_checks_the_while_pair_against_the_full_scans(tmp_p
     assert steps == doc["max_first_episode_length"] and 0 < steps < 200  # random cartpole
     assert doc["rows"]["full_scans"]["steps"] == 400
     assert doc["ratios"]["steps"] == pytest.approx(400 / steps)
+
+
+def test_a_cut_throughput_row_resumes_from_its_timed_rollout(tmp_path, monkeypatch, capsys):
+    """throughput.py cut inside a batch size's iteration keeps its timed rollout under
+    ``pending`` (the table reads no row from it); ``--resume`` on the same card times only the
+    iteration, keeping the rollout's numbers, and skips a batch size already complete; other
+    timing arguments measure afresh."""
+    throughput = load_script("benchmarks/throughput.py")
+    argv = ["throughput.py", "--env", "cartpole", "--num-envs", "4", "--rollout-length", "10",
+            "--chunk", "1", "--repeats", "1", "--out", str(tmp_path)]  # fmt: skip
+    real = throughput.bench_iteration
+
+    def cut(*args, **kwargs):
+        raise KeyboardInterrupt("cut")
+
+    monkeypatch.setattr(throughput, "bench_iteration", cut)
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(KeyboardInterrupt):
+        throughput.main()
+    (path,) = tmp_path.glob("throughput-*.json")
+    doc = json.loads(path.read_text())
+    assert doc["results"] == [] and list(doc["pending"]) == ["cartpole/4"]
+    assert table.throughput_rows(doc) == []
+    rollout = doc["pending"]["cartpole/4"]
+    assert rollout["steps_per_s"] > 0
+
+    timed = []
+    monkeypatch.setattr(throughput, "bench_rollout", lambda *a: timed.append(a) or rollout)
+    monkeypatch.setattr(throughput, "bench_iteration", real)
+    monkeypatch.setattr(sys, "argv", [*argv, "--resume"])
+    throughput.main()
+    doc = json.loads(path.read_text())
+    assert timed == [] and doc["pending"] == {}
+    (row,) = doc["results"]
+    assert row["rollout"] == rollout and row["iteration"]["steps_per_s"] > 0
+    assert "rollout from" in capsys.readouterr().out
+
+    throughput.main()  # complete: skipped, nothing timed
+    assert timed == [] and "already in" in capsys.readouterr().out
+    assert json.loads(path.read_text())["results"] == [row]
+
+    monkeypatch.setattr(sys, "argv", [*argv[:-4], "--repeats", "2", "--out", str(tmp_path),
+                                      "--resume"])  # fmt: skip
+    monkeypatch.setattr(throughput, "bench_iteration", cut)
+    with pytest.raises(KeyboardInterrupt):
+        throughput.main()
+    assert len(timed) == 1 and "measuring afresh" in capsys.readouterr().out
+
+
+def test_compile_overlap_times_both_ways_and_writes_the_ratio(tmp_path, monkeypatch):
+    """benchmarks/compile_overlap.py on cartpole, its fresh processes replaced by calls in
+    this one: both ways compile (the side-by-side one through the loop's own function), in
+    alternating order, and the JSON holds each time, the best of each and their ratio."""
+    overlap = load_script("benchmarks/compile_overlap.py")
+    order = []
+
+    def here(args, side_by_side):
+        order.append(side_by_side)
+        return overlap.compile_once(args, side_by_side)
+
+    monkeypatch.setattr(overlap, "in_fresh_process", here)
+    argv = ["compile_overlap.py", "--env", "cartpole", "--num-trajs", "1", "--num-envs", "4",
+            "--rollout-length", "8", "--repeats", "2", "--out", str(tmp_path)]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    overlap.main()
+    assert order == [False, True, True, False]
+    (path,) = tmp_path.glob("compile-overlap-cartpole-*.json")
+    doc = json.loads(path.read_text())
+    assert [len(doc["runs"][k]) for k in ("sequential", "side_by_side")] == [2, 2]
+    best = {k: min(r["compile_s"] for r in rows) for k, rows in doc["runs"].items()}
+    assert doc["best_s"] == best and all(v > 0 for v in best.values())
+    assert doc["ratio"] == pytest.approx(best["sequential"] / best["side_by_side"])

@@ -41,6 +41,42 @@ def test_chunk_compiles_once_across_chunks():
     assert np.asarray(state.iteration).tolist() == [6, 6]
 
 
+def test_chunk_and_evaluation_compile_side_by_side_into_jits_programs(monkeypatch):
+    """``compile_chunk_and_evaluation``: the evaluation compiled in a second thread gives
+    ``jax.jit``'s numbers (and the chunk its metrics); a failure there is raised in the
+    caller's thread once both have stopped, not lost with the thread."""
+    import threading
+
+    from gmmil_jax.loop import core
+
+    config = tiny(num_seeds=2)
+    trainer = Trainer(config)
+    state = trainer.init(seed_keys(config))
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, 5))(seed_keys(config))
+    real = trainer.evaluate_modes
+    threads, fail = [], []
+
+    class Spy:  # trainer.evaluate_modes as the loop sees it, noting where it is lowered
+        def lower(self, *args):
+            threads.append(threading.current_thread().name)
+            if fail:
+                raise RuntimeError("evaluation cannot lower")
+            return real.lower(*args)
+
+    monkeypatch.setattr(trainer, "evaluate_modes", Spy())
+    chunk, evaluate = core.compile_chunk_and_evaluation(trainer, state, keys)
+    assert threads == ["compile-evaluation"]
+    for got, want in zip(evaluate(state, keys), real(state, keys)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    reference = jax.jit(jax.vmap(trainer.chunk_one))(state)[1]
+    metrics = chunk(state)[1]  # donates state: last
+    for name in reference:
+        np.testing.assert_array_equal(np.asarray(metrics[name]), np.asarray(reference[name]))
+    fail.append(True)
+    with pytest.raises(RuntimeError, match="cannot lower"):
+        core.compile_chunk_and_evaluation(trainer, trainer.init(seed_keys(config)), keys)
+
+
 def test_same_seed_same_metrics_and_seeds_differ():
     config = tiny(num_seeds=2)
     out = []

@@ -13,6 +13,7 @@ gathers of metrics and checkpoints are collective; deadlines follow process 0's 
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from typing import Any, Callable, Sequence
 
@@ -127,6 +128,9 @@ class LoopResult:
     wall_s: float
     stopped: str | None
     """``'deadline'``, ``'hook'``, or None (ran to the end)."""
+    evaluate: Callable[[TrainState, jax.Array], Any] | None = None
+    """The compiled ``trainer.evaluate_modes`` the loop used (``(state, keys [S, 2]) ->
+    ([S, E], [S, E])``), for a final evaluation without compiling it again."""
 
 
 def to_host(tree: Any) -> Any:
@@ -183,6 +187,38 @@ def first_bad_quantity(state: TrainState, metrics_host: dict[str, np.ndarray]) -
     return None
 
 
+def compile_chunk_and_evaluation(
+    trainer: Trainer, state: TrainState, keys: jax.Array
+) -> tuple[Callable, Callable]:
+    """``(chunk, evaluate)``: ``trainer.chunk`` compiled for ``state`` and
+    ``trainer.evaluate_modes`` for ``(state, keys [S, 2])``, side by side.
+
+    The evaluation is lowered and compiled in a second thread while this one does the
+    chunk. Tracing holds Python's lock, but XLA compiles without it, so on a host with
+    cores to spare the two take about the longer one's time instead of the sum (an MJX
+    task's chunk and evaluation each compile a physics step; ~100 s each on a GPU host).
+    Both are the programs ``jax.jit`` would build: the same numbers. An error in either is
+    raised here, after both have stopped.
+    """
+    box: dict[str, Any] = {}
+
+    def compile_evaluation() -> None:
+        try:
+            box["evaluate"] = trainer.evaluate_modes.lower(state, keys).compile()
+        except BaseException as e:  # noqa: BLE001 - re-raised below, in the caller's thread
+            box["error"] = e
+
+    thread = threading.Thread(target=compile_evaluation, name="compile-evaluation", daemon=True)
+    thread.start()
+    try:
+        chunk = trainer.chunk.lower(state).compile()
+    finally:
+        thread.join()
+    if "error" in box:
+        raise box["error"]
+    return chunk, box["evaluate"]
+
+
 def run_chunks(
     trainer: Trainer,
     state: TrainState,
@@ -194,24 +230,21 @@ def run_chunks(
     hooks: Sequence[Hook] = (),
     log: Callable[[str], None] = print,
     check_finite: bool = True,
-    compile_evaluation: bool = False,
 ) -> LoopResult:
-    """Compile ``trainer.chunk`` for ``state``, then run chunks ``first_chunk ..
-    iterations // chunk_size - 1``.
+    """Compile ``trainer.chunk`` and the evaluation for ``state`` (side by side:
+    ``compile_chunk_and_evaluation``; both in ``compile_s``), then run chunks
+    ``first_chunk .. iterations // chunk_size - 1``.
 
     After each chunk: the NaN check (``check_finite``: ``first_bad_quantity``; raises
     ``TrainingDivergedError`` naming the quantity, its likely cause and the iterations),
     an evaluation after every ``eval_every``-th chunk (0: none) and after the last one, with
     ``eval_keys(chunk, iteration) -> [S, 2]``, the hooks in order, then the deadlines.
-    ``compile_evaluation`` compiles the evaluation before the first chunk (its first
-    call is then not slower than the others; the seconds go to ``compile_s``).
+    Every evaluation, the first included, is then only run time (``eval_s``).
     """
     config = trainer.config
     num_chunks = config.iterations // trainer.chunk_size
     t_compile = time.perf_counter()
-    compiled = trainer.chunk.lower(state).compile()
-    if compile_evaluation:
-        jax.block_until_ready(trainer.evaluate_modes(state, eval_keys(first_chunk, 0)))
+    compiled, evaluate = compile_chunk_and_evaluation(trainer, state, eval_keys(first_chunk, 0))
     compile_s = time.perf_counter() - t_compile
     train_s = eval_s = slowest = 0.0
     eval_returns, eval_det, stopped = None, None, None
@@ -234,7 +267,7 @@ def run_chunks(
         eval_returns = eval_det = None
         if last or (eval_every and (c + 1) % eval_every == 0):
             te = time.perf_counter()
-            eval_returns, eval_det = to_host(trainer.evaluate_modes(state, eval_keys(c, it)))
+            eval_returns, eval_det = to_host(evaluate(state, eval_keys(c, it)))
             eval_s += time.perf_counter() - te
         wall_s = time.time() - t_loop
         progress = Progress(
@@ -252,5 +285,6 @@ def run_chunks(
             stopped = "deadline"
             break
     return LoopResult(
-        state, eval_returns, eval_det, compile_s, train_s, eval_s, time.time() - t_loop, stopped
+        state, eval_returns, eval_det, compile_s, train_s, eval_s, time.time() - t_loop, stopped,
+        evaluate,
     )

@@ -302,7 +302,7 @@ def _write_summary(
     config = trainer.config
     state, eval_returns, eval_det = loop.state, loop.eval_returns, loop.eval_returns_deterministic
     if eval_returns is None:
-        eval_returns, eval_det = to_host(trainer.evaluate_modes(state, eval_keys))
+        eval_returns, eval_det = to_host(loop.evaluate(state, eval_keys))
     iterations = int(to_host(state.iteration)[0])
     summary = dict(
         run=str(path),
