@@ -62,6 +62,52 @@ def test_demos_are_reproducible_from_the_expert():
     np.testing.assert_array_equal(a.actions, b.actions)
 
 
+def test_recorded_demos_come_from_the_c_engine_on_an_accelerator_and_mjx_if_it_fails(
+    monkeypatch, capsys
+):
+    """``record_shipped_demos`` asks for MuJoCo's C engine where the platform's own choice
+    is MJX (an accelerator: faked here), falls back to MJX in one line should the engine
+    fail, and leaves the classic tasks (and a CPU platform) on ``auto``."""
+    import gmmil_jax.experts as experts_module
+
+    calls = []
+
+    def fake(expert, n, seed, backend="auto"):
+        calls.append((expert.task, backend))
+        return f"demos on {backend}"
+
+    monkeypatch.setattr(experts_module, "generate_demos", fake)
+    hopper = experts_module.Expert("hopper", None, None, None, {})
+    monkeypatch.setattr(experts_module, "resolve_backend", lambda b: "mujoco")  # a CPU
+    assert experts_module.record_shipped_demos(hopper, 2, 0) == "demos on auto"
+    monkeypatch.setattr(experts_module, "resolve_backend", lambda b: "mjx")  # an accelerator
+    assert experts_module.record_shipped_demos(hopper, 2, 0) == "demos on mujoco"
+    cartpole = experts_module.Expert("cartpole", None, None, None, {})
+    assert experts_module.record_shipped_demos(cartpole, 2, 0) == "demos on auto"
+
+    def failing(expert, n, seed, backend="auto"):
+        calls.append((expert.task, backend))
+        if backend == "mujoco":
+            raise RuntimeError("no engine")
+        return f"demos on {backend}"
+
+    monkeypatch.setattr(experts_module, "generate_demos", failing)
+    calls.clear()
+    assert experts_module.record_shipped_demos(hopper, 2, 0) == "demos on auto"
+    assert calls == [("hopper", "mujoco"), ("hopper", "auto")]
+    out = capsys.readouterr().out
+    assert "C engine could not record hopper's demonstrations" in out and "no engine" in out
+
+
+def test_generate_demos_on_the_c_engine_is_the_cpus_auto():
+    """On a CPU ``auto`` is the C engine: asking for it by name records the same set."""
+    expert = load_expert("hopper")
+    a = generate_demos(expert, 2, seed=3)
+    b = generate_demos(expert, 2, seed=3, backend="mujoco")
+    np.testing.assert_array_equal(a.obs, b.obs)
+    np.testing.assert_array_equal(a.returns, b.returns)
+
+
 def test_missing_expert_is_a_clear_error(tmp_path):
     with pytest.raises(ExpertError, match="no expert for 'cartpole'.*experts train"):
         load_expert("cartpole", root=tmp_path)

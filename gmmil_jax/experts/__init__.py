@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from gmmil_jax import checkpoints, data, envs
+from gmmil_jax.envs.engines import resolve_backend
 from gmmil_jax.networks import ObsStats, PolicyNetwork, make_policy
 from gmmil_jax.rollout import evaluate, policy_act_fn, random_act_fn, record_episodes
 
@@ -217,7 +218,7 @@ def _generated_demos(task: str, root: Path | None, shipped_path: Path) -> Path:
         f"(seed {rec['seed']}, as expert.json records) into {cached}; this runs once",
         flush=True,
     )
-    demos = generate_demos(load_expert(task, root), rec["num_trajectories"], rec["seed"])
+    demos = record_shipped_demos(load_expert(task, root), rec["num_trajectories"], rec["seed"])
     # Same seed and policy give the same draws; floating point may still differ between
     # devices and versions, so the check is statistical: the mean return must agree
     # within four standard errors of the recorded set.
@@ -246,9 +247,32 @@ def random_policy_return(task: str, episodes: int = 1000, seed: int = 0) -> dict
     return dict(mean=float(returns.mean()), std=float(returns.std()), episodes=episodes, seed=seed)
 
 
-def generate_demos(expert: Expert, num_trajectories: int, seed: int) -> data.Demonstrations:
-    """Roll the expert out stochastically; one trajectory per environment copy."""
-    env = envs.make(expert.task, num_envs=num_trajectories)
+def record_shipped_demos(expert: Expert, num_trajectories: int, seed: int) -> data.Demonstrations:
+    """``generate_demos`` for a regeneration of the recorded set: a MuJoCo task on MuJoCo's C
+    engine on every platform, the engine its expert was trained and its demonstrations were
+    recorded with. On an accelerator the compiled rollout reaches the engine through host
+    callbacks (``gmmil_jax.envs.engines``), every copy stepped on the host's cores: humanoid's
+    240 without the minutes of MJX compiles and latency-bound steps that cost ~190 s on an
+    H100 or H200. Should the engine fail there, one line says so and MJX records them."""
+    if expert.task not in envs.MUJOCO_TASKS or resolve_backend("auto") == "mujoco":
+        return generate_demos(expert, num_trajectories, seed)
+    try:
+        return generate_demos(expert, num_trajectories, seed, backend="mujoco")
+    except Exception as err:  # noqa: BLE001 - the MJX path below is the fallback
+        print(
+            f"MuJoCo's C engine could not record {expert.task}'s demonstrations on this host "
+            f"({type(err).__name__}: {err}); recording them with MJX instead",
+            flush=True,
+        )
+        return generate_demos(expert, num_trajectories, seed)
+
+
+def generate_demos(
+    expert: Expert, num_trajectories: int, seed: int, backend: str = "auto"
+) -> data.Demonstrations:
+    """Roll the expert out stochastically; one trajectory per environment copy (MuJoCo
+    tasks: on physics ``backend``, ``envs.make``'s)."""
+    env = envs.make(expert.task, num_envs=num_trajectories, backend=backend)
     out = jax.jit(lambda k: record_episodes(env, expert.act_fn(False), k))(jax.random.PRNGKey(seed))
     out = jax.tree.map(np.asarray, out)
     spec = env.spec
@@ -354,6 +378,7 @@ __all__ = [
     "normalized_score",
     "physics_warning",
     "random_policy_return",
+    "record_shipped_demos",
     "save_expert",
     "shipped",
 ]
