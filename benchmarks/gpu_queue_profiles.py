@@ -50,6 +50,7 @@ def profile(name: str, work: Path) -> dict:
             # 240 demonstrations (190 s, ~0.4 GB, too large to carry) and the trainer's init
             # (103 s); throughput.humanoid at the 408 s the budget left it (rollout 106 s).
             # Humanoid's profiles get 600 s; the demonstrations are cached for later items.
+            # Session 33: the demonstrations come from the C engine (host callbacks), 42 s.
             # throughput.humanoid was cut inside its B = 1,000 row in four holds (sessions 29,
             # 31, 32, 33: rollout compiles 65-132 s): --resume keeps a timed rollout for the
             # next hold on the same card, which then times only the iteration.
