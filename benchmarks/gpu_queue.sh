@@ -104,7 +104,9 @@ prepare)
   echo "snapshot of $(cat "$gpu/commit"); state: $(ls "$gpu/state" | tr '\n' ' ')"
   # The device tool refuses a call whose tree (tracked + untracked-not-ignored files) and
   # carried paths pass 64 MiB: say so here, before a start is spent on it.
-  tree=$(git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- 2>/dev/null | tail -1 | cut -f1)
+  # (a tracked file deleted here, e.g. a checkpoint step a running sweep replaced, does not
+  # travel: du skips it, and its complaint is not a failure)
+  tree=$({ git ls-files -z --cached --others --exclude-standard | du -cb --files0-from=- 2>/dev/null || true; } | tail -1 | cut -f1)
   carried=$(du -sbc "$gpu" $( [ -d .whl ] && echo .whl ) | tail -1 | cut -f1)
   echo "tree $((tree >> 20)) MiB, carried $gpu and .whl $((carried >> 20)) MiB"  # .whl: absent on CI
   if [ $(( tree + carried )) -gt $(( 64 * 1024 * 1024 )) ]; then

@@ -91,7 +91,8 @@ def profile(name: str, work: Path) -> dict:
             ],  # fmt: skip
             bench_steps=os.environ.get(
                 "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "
-                "profile-gail time-to-score compile-overlap").split(),  # a short hold: e.g. QUEUE_BENCH=witness
+                "profile-gail time-to-score compile-overlap"
+            ).split(),  # a short hold: e.g. QUEUE_BENCH=witness
             sweep_tasks=os.environ.get(
                 "QUEUE_SWEEPS", "hopper halfcheetah walker2d ant reacher humanoid"
             ).split(),

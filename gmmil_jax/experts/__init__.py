@@ -252,8 +252,9 @@ def record_shipped_demos(expert: Expert, num_trajectories: int, seed: int) -> da
     engine on every platform, the engine its expert was trained and its demonstrations were
     recorded with. On an accelerator the compiled rollout reaches the engine through host
     callbacks (``gmmil_jax.envs.engines``), every copy stepped on the host's cores: humanoid's
-    240 without the minutes of MJX compiles and latency-bound steps that cost ~190 s on an
-    H100 or H200. Should the engine fail there, one line says so and MJX records them."""
+    240 in 41.8 s on an H100's host, where MJX's compiles and latency-bound steps took 190 s
+    (an H200) or more (RESULTS.md, the eighth hold). Should the engine fail there, one line
+    says so and MJX records them."""
     if expert.task not in envs.MUJOCO_TASKS or resolve_backend("auto") == "mujoco":
         return generate_demos(expert, num_trajectories, seed)
     try:
