@@ -128,7 +128,7 @@ class LoopResult:
     wall_s: float
     stopped: str | None
     """``'deadline'``, ``'hook'``, or None (ran to the end)."""
-    evaluate: Callable[[TrainState, jax.Array], Any] | None = None
+    evaluate: Callable[[TrainState, jax.Array], Any]
     """The compiled ``trainer.evaluate_modes`` the loop used (``(state, keys [S, 2]) ->
     ([S, E], [S, E])``), for a final evaluation without compiling it again."""
 
