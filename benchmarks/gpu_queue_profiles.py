@@ -82,12 +82,14 @@ def profile(name: str, work: Path) -> dict:
                  "--algos", "gmmil", "--score", "0.9", "--on", "mode", "--num-trajs", "25",
                  "--chunk-size", "5", "--max-iterations", "100", "--out",
                  str(bench / "tts" / "hopper")]),
-                # Session 33 (H100): hopper's time to 0.9 spent 217 s compiling the chunk and the
-                # evaluation, one after the other, against 113 s of training; run_chunks now
-                # compiles them side by side. This measures both ways in fresh processes
-                # (from the state's shapes: no init), the sequential one first.
+                # Session 33 (H100): hopper's time to 0.9 spent 95 s in init and 217 s compiling
+                # the chunk and the evaluation against 113 s of training; since session 34 the
+                # three compile side by side (compile_ahead). Session 34's hold timed the
+                # chunk and the evaluation one after the other (151 s, init apart) and was cut;
+                # this times session 33's start against session 34's in fresh processes.
                 ("compile-overlap.hopper", 480, ["benchmarks/compile_overlap.py", "--env",
-                 "hopper", "--out", str(bench / "compile" / "hopper")]),
+                 "hopper", "--modes", "side", "ahead", "--out",
+                 str(bench / "compile" / "hopper")]),
             ],  # fmt: skip
             bench_steps=os.environ.get(
                 "QUEUE_BENCH", "env-throughput witness witness-d14 throughput profile-gmmil "

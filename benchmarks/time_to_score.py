@@ -22,7 +22,7 @@ from common import script_parser, write_result
 
 from gmmil_jax import experts
 from gmmil_jax.config import preset
-from gmmil_jax.loop import Deadline, run_chunks
+from gmmil_jax.loop import Deadline, compile_ahead, run_chunks
 from gmmil_jax.runs import environment_info
 from gmmil_jax.trainer import Trainer, seed_keys
 
@@ -35,10 +35,16 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
     trainer = Trainer(config)
     expert = None if config.algo == "true-reward" else experts.expert_data_for(config)
     keys = seed_keys(config)
+
+    def eval_keys(chunk: int, iteration: int) -> jax.Array:
+        return jax.vmap(lambda k: jax.random.fold_in(k, 1000 + chunk))(keys)
+
     t0 = time.perf_counter()
+    ahead = compile_ahead(trainer, keys, expert, eval_keys)  # the chunk beside init's compile
     state = trainer.init(keys, expert)
     init_s = time.perf_counter() - t0
-    print(f"  {config.algo} init (its first rollout compiled and run): {init_s:.1f} s", flush=True)
+    print(f"  {config.algo} init (its first rollout compiled and run): {init_s:.1f} s; the "
+          "chunk and the evaluation compile beside it", flush=True)  # fmt: skip
     curve, reached = [], None
 
     def target(p):
@@ -61,12 +67,13 @@ def time_to_target(config, target_return: float, max_iterations: int, on: str = 
             return True
         return False
 
-    print(f"  {config.algo} compiling a {trainer.chunk_size}-iteration chunk and the "
-          "evaluation, then training: a line per chunk", flush=True)  # fmt: skip
+    print(f"  {config.algo} waiting for a {trainer.chunk_size}-iteration chunk and the "
+          "evaluation to compile, then training: a line per chunk", flush=True)  # fmt: skip
     loop = run_chunks(
         trainer,
         state,
-        eval_keys=lambda c, it: jax.vmap(lambda k: jax.random.fold_in(k, 1000 + c))(keys),
+        eval_keys=eval_keys,
+        programs=ahead,
         deadlines=[Deadline.chunks(max_iterations // trainer.chunk_size)],
         hooks=[target],
         check_finite=False,

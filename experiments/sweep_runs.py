@@ -20,7 +20,7 @@ import numpy as np
 
 from gmmil_jax import checkpoints, data, experts
 from gmmil_jax.bc import make_bc
-from gmmil_jax.loop import Deadline, LoopResult, Progress, run_chunks
+from gmmil_jax.loop import Deadline, LoopResult, Progress, compile_ahead, run_chunks
 from gmmil_jax.trainer import Trainer
 
 
@@ -277,15 +277,17 @@ def sweep_trpo(
     starts fresh episodes, so it no longer repeats an uninterrupted run exactly."""
     trainer = Trainer(config)
     keys = run_keys(runs)
+    eval_keys = fold_keys(keys, 99)
     t0 = time.perf_counter()
+    ahead = compile_ahead(trainer, keys, expert, lambda c, it: fold_keys(eval_keys, c))
     state = trainer.init(keys, expert)
     init_s = time.perf_counter() - t0
     book = SweepBook(config.algo, config.iterations, log, norm, checkpoint_dir, plateau, light)
     start, state = book.resume(trainer, state)
-    eval_keys = fold_keys(keys, 99)
     loop = run_chunks(
         trainer,
         state,
+        programs=ahead,
         eval_keys=lambda c, it: fold_keys(eval_keys, c),
         first_chunk=start // trainer.chunk_size,
         deadlines=wall_budget(config.algo, max_minutes),

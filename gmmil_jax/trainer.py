@@ -126,24 +126,45 @@ class Trainer:
         same host ``tree`` and builds its own shards of it; there the no-op cases raise
         ``ValueError`` (see ``check_processes``).
         """
-        devices = jax.devices()
         leaves = [x for x in jax.tree.leaves(tree) if x is not None]
+        num_runs = np.shape(leaves[0])[0] if leaves else 0
         if jax.process_count() > 1:
-            check_processes(self.config, np.shape(leaves[0])[0] if leaves else 0)
-            mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
-            sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+            check_processes(self.config, num_runs)
+        sharding = self.runs_sharding(num_runs) if leaves else None
+        if sharding is None:
+            return tree
+        if jax.process_count() > 1:
             return jax.tree.map(lambda x: _global_array(x, sharding), tree)
-        if (
+        return jax.device_put(tree, sharding)
+
+    def runs_sharding(self, num_runs: int) -> jax.sharding.NamedSharding | None:
+        """The sharding ``place`` gives every leaf of ``num_runs`` runs (the leading axis
+        split over ``jax.devices()``); None where ``place`` leaves a tree as it is."""
+        devices = jax.devices()
+        if jax.process_count() == 1 and (
             len(devices) == 1
             or not self.config.shard_runs
             or self.config.gmmil.shard
-            or not leaves
-            or np.shape(leaves[0])[0] % len(devices)
+            or num_runs % len(devices)
         ):
-            return tree
+            return None
         mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
-        return jax.device_put(tree, sharding)
+        return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+
+    def state_shapes(self, keys: jax.Array, expert: ExpertData | None = None) -> Any:
+        """What ``init(keys, expert)`` will return, as ``jax.ShapeDtypeStruct`` leaves
+        (shape, dtype and ``place``'s sharding), traced without running or compiling it
+        (``jax.eval_shape``): enough to compile the chunk and the evaluation while init
+        compiles and runs. None where the placement is left to the compiler (several
+        devices and ``place`` a no-op), which only the real outputs tell.
+        """
+        shapes = jax.eval_shape(self._init, keys, expert)
+        sharding = self.runs_sharding(np.shape(keys)[0])
+        if sharding is None:
+            return shapes if len(jax.devices()) == 1 else None
+        return jax.tree.map(
+            lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes
+        )
 
     # ------------------------------------------------------------------ per-run functions
 

@@ -237,7 +237,7 @@ def test_time_to_score_scores_the_mode_or_the_samples_and_keeps_both(capsys):
     printed = capsys.readouterr().out.splitlines()
     assert [line.split(":")[0] for line in printed] == [
         "  gmmil init (its first rollout compiled and run)",
-        "  gmmil compiling a 1-iteration chunk and the evaluation, then training",
+        "  gmmil waiting for a 1-iteration chunk and the evaluation to compile, then training",
         "  gmmil iteration 1",
         "  gmmil iteration 2",
     ]
@@ -331,26 +331,39 @@ def test_a_cut_throughput_row_resumes_from_its_timed_rollout(tmp_path, monkeypat
     assert len(timed) == 1 and "measuring afresh" in capsys.readouterr().out
 
 
-def test_compile_overlap_times_both_ways_and_writes_the_ratio(tmp_path, monkeypatch):
+def test_compile_overlap_times_each_start_and_writes_the_ratios(tmp_path, monkeypatch):
     """benchmarks/compile_overlap.py on cartpole, its fresh processes replaced by calls in
-    this one: both ways compile (the side-by-side one through the loop's own function), in
-    alternating order, and the JSON holds each time, the best of each and their ratio."""
+    this one: every mode starts a trainer (``ahead`` through the loop's ``compile_ahead``,
+    ``side`` through ``compile_chunk_and_evaluation``), in rotating order, and the JSON
+    holds each time, the best of each mode and its ratio against the first."""
     overlap = load_script("benchmarks/compile_overlap.py")
-    order = []
+    from gmmil_jax.loop import core
 
-    def here(args, side_by_side):
-        order.append(side_by_side)
-        return overlap.compile_once(args, side_by_side)
+    order, ahead = [], []
+    real_ahead = core.compile_ahead
 
+    def spy(*args):
+        ahead.append(real_ahead(*args))
+        return ahead[-1]
+
+    def here(args, mode):
+        order.append(mode)
+        return overlap.start_once(args, mode)
+
+    monkeypatch.setattr(core, "compile_ahead", spy)
     monkeypatch.setattr(overlap, "in_fresh_process", here)
     argv = ["compile_overlap.py", "--env", "cartpole", "--num-trajs", "1", "--num-envs", "4",
-            "--rollout-length", "8", "--repeats", "2", "--out", str(tmp_path)]  # fmt: skip
+            "--rollout-length", "8", "--modes", "side", "ahead", "--repeats", "2",
+            "--out", str(tmp_path)]  # fmt: skip
     monkeypatch.setattr(sys, "argv", argv)
     overlap.main()
-    assert order == [False, True, True, False]
+    assert order == ["side", "ahead", "ahead", "side"]
+    assert len(ahead) == 2 and all(a is not None for a in ahead)
     (path,) = tmp_path.glob("compile-overlap-cartpole-*.json")
     doc = json.loads(path.read_text())
-    assert [len(doc["runs"][k]) for k in ("sequential", "side_by_side")] == [2, 2]
-    best = {k: min(r["compile_s"] for r in rows) for k, rows in doc["runs"].items()}
-    assert doc["best_s"] == best and all(v > 0 for v in best.values())
-    assert doc["ratio"] == pytest.approx(best["sequential"] / best["side_by_side"])
+    assert [len(doc["runs"][k]) for k in ("side", "ahead")] == [2, 2]
+    for row in doc["runs"]["side"] + doc["runs"]["ahead"]:
+        assert 0 < row["init_s"] <= row["start_s"]
+    best = {k: min(r["start_s"] for r in rows) for k, rows in doc["runs"].items()}
+    assert doc["best_s"] == best
+    assert doc["ratios"] == pytest.approx({"side": 1.0, "ahead": best["side"] / best["ahead"]})

@@ -4,7 +4,8 @@ The check runs in a subprocess that sees 4 CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=4``): 4 GMMIL runs of cartpole, one
 compiled chunk, once with the run axis split over the 4 devices (``shard_runs``, the
 default) and once on one device; metrics and parameters must agree. Then the same
-through ``train()`` (two chunks, evaluation, checkpoints).
+through ``train()`` (two chunks, evaluation, checkpoints; the sharded chunk compiled ahead
+of init from ``Trainer.state_shapes``).
 """
 
 import json
@@ -40,9 +41,13 @@ for shard in (True, False):
     # shardings), evaluation and checkpoints.
     import dataclasses, tempfile
     from gmmil_jax.loop import train
+    shapes = trainer.state_shapes(seed_keys(config), experts.expert_data_for(config))
+    out[str(shard)]["compiled_ahead"] = shapes is not None
+    lines = []
     with tempfile.TemporaryDirectory() as tmp:
         result = train(dataclasses.replace(config, iterations=4, run_dir=tmp, name="r"),
-                       expert=experts.expert_data_for(config), log=lambda _: None)
+                       expert=experts.expert_data_for(config), log=lines.append)
+    out[str(shard)]["compiled_again"] = any("compiling again" in ln for ln in lines)
     out[str(shard)]["train_params"] = [
         np.asarray(x).ravel()[:50].tolist() for x in jax.tree.leaves(result.state.policy_params)
     ]
@@ -68,6 +73,10 @@ def test_runs_sharded_over_four_devices_match_one_device():
     assert out["devices"] == 4
     sharded, single = out["True"], out["False"]
     assert sharded["devices_of_state"] == 4 and single["devices_of_state"] == 1
+    # the chunk compiled ahead of init for the sharded state, and that program ran; with
+    # the placement left to the compiler (not sharded), nothing is compiled ahead
+    assert sharded["compiled_ahead"] and not sharded["compiled_again"]
+    assert not single["compiled_ahead"] and not single["compiled_again"]
     import numpy as np
 
     for name in ("mmd2", "kl"):

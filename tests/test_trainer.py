@@ -77,6 +77,61 @@ def test_chunk_and_evaluation_compile_side_by_side_into_jits_programs(monkeypatc
         core.compile_chunk_and_evaluation(trainer, trainer.init(seed_keys(config)), keys)
 
 
+def test_chunk_compiled_ahead_of_init_runs_the_loop_of_one_compiled_after(monkeypatch):
+    """``compile_ahead``: the chunk and the evaluation compiled from ``state_shapes`` while
+    init runs give ``run_chunks``'s numbers compiled after init; a state they do not fit
+    (another run count, a restored host copy's dtypes) is compiled for afresh, and an
+    error in the background thread is raised by ``result``, not lost with the thread."""
+    from gmmil_jax.loop import compile_ahead, run_chunks, to_host
+
+    config = tiny(num_seeds=2)
+    keys = seed_keys(config)
+
+    def folded(keys):
+        return lambda c, it: jax.vmap(lambda k: jax.random.fold_in(k, it))(keys)
+
+    def shapes(tree):
+        return jax.tree.map(lambda x: (np.shape(x), np.dtype(x.dtype)), tree)
+
+    eval_keys = folded(keys)
+    trainer = Trainer(config)
+    ahead = compile_ahead(trainer, keys, None, eval_keys)
+    state = trainer.init(keys)
+    assert shapes(ahead.shapes) == shapes(state)
+    assert ahead.fits(state) and ahead.fits(to_host(state))
+    three = jax.tree.map(lambda x: np.concatenate([x, x[:1]]), to_host(state))
+    wide = state.replace(iteration=np.zeros(2, np.int16))
+    assert not ahead.fits(three) and not ahead.fits(wide)
+    got = run_chunks(trainer, state, eval_keys=eval_keys, programs=ahead)
+
+    plain = Trainer(config)
+    want = run_chunks(plain, plain.init(keys), eval_keys=eval_keys)
+    for a, b in zip(*(jax.tree.leaves(r.state.policy_params) for r in (got, want))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(got.eval_returns, want.eval_returns)
+    np.testing.assert_array_equal(got.eval_returns_deterministic, want.eval_returns_deterministic)
+
+    lines, other = [], tiny(num_seeds=3)
+    two_runs = compile_ahead(Trainer(config), keys, None, eval_keys)
+    three_runs = Trainer(other)
+    state = three_runs.init(seed_keys(other))
+    loop = run_chunks(
+        three_runs, state, eval_keys=folded(seed_keys(other)), programs=two_runs, log=lines.append
+    )
+    assert loop.eval_returns.shape[0] == 3
+    assert any("compiling again" in ln for ln in lines)
+
+    broken = Trainer(config)
+
+    class Refuses:
+        def lower(self, *args):
+            raise RuntimeError("chunk cannot lower")
+
+    monkeypatch.setattr(broken, "chunk", Refuses())
+    with pytest.raises(RuntimeError, match="cannot lower"):
+        compile_ahead(broken, keys, None, eval_keys).result()
+
+
 def test_same_seed_same_metrics_and_seeds_differ():
     config = tiny(num_seeds=2)
     out = []

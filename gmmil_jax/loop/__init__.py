@@ -17,6 +17,7 @@ here (``from gmmil_jax.loop import run_chunks, train``).
 """
 
 from gmmil_jax.loop.core import (
+    Ahead,
     CHECKED_METRICS,
     LIKELY_CAUSE,
     ZERO_BANDWIDTH_CAUSE,
@@ -25,6 +26,7 @@ from gmmil_jax.loop.core import (
     LoopResult,
     Progress,
     TrainingDivergedError,
+    compile_ahead,
     first_bad_quantity,
     run_chunks,
     to_host,
@@ -33,6 +35,7 @@ from gmmil_jax.loop.hooks import RunFolder, progress_line
 from gmmil_jax.loop.training import TrainResult, stop_rules, train
 
 __all__ = [
+    "Ahead",
     "CHECKED_METRICS",
     "LIKELY_CAUSE",
     "ZERO_BANDWIDTH_CAUSE",
@@ -43,6 +46,7 @@ __all__ = [
     "RunFolder",
     "TrainResult",
     "TrainingDivergedError",
+    "compile_ahead",
     "first_bad_quantity",
     "progress_line",
     "run_chunks",

@@ -123,6 +123,8 @@ class LoopResult:
     eval_returns_deterministic: np.ndarray | None
     """``[S, E]`` the same on the policy's mode."""
     compile_s: float
+    """Seconds spent compiling the chunk and the evaluation (compiled ahead: the wait for
+    them after init)."""
     train_s: float
     eval_s: float
     wall_s: float
@@ -219,6 +221,66 @@ def compile_chunk_and_evaluation(
     return chunk, box["evaluate"]
 
 
+class Ahead:
+    """The chunk and the evaluation compiling in a background thread for the state that
+    ``trainer.init`` is about to return (``compile_ahead``); ``run_chunks(programs=…)``
+    waits for them."""
+
+    def __init__(self, trainer: Trainer, shapes: TrainState, keys: jax.Array):
+        self.shapes = shapes
+        self._box: dict[str, Any] = {}
+
+        def compile_both() -> None:
+            try:
+                self._box["programs"] = compile_chunk_and_evaluation(trainer, shapes, keys)
+            except BaseException as e:  # noqa: BLE001 - re-raised by result()
+                self._box["error"] = e
+
+        # A daemon thread: a failing init ends the process without waiting for the compile.
+        self._thread = threading.Thread(target=compile_both, name="compile-ahead", daemon=True)
+        self._thread.start()
+
+    def fits(self, state: TrainState) -> bool:
+        """Whether ``state`` has the tree, shapes, dtypes and placement compiled for."""
+        flat, tree = jax.tree.flatten(state)
+        want, want_tree = jax.tree.flatten(self.shapes)
+        def same(x: Any, s: jax.ShapeDtypeStruct) -> bool:
+            t = jax.typeof(x)  # a restored checkpoint's leaves are not weakly typed
+            placed = s.sharding is None or getattr(x, "sharding", None) == s.sharding
+            return (t.shape, t.dtype, t.weak_type) == (s.shape, s.dtype, s.weak_type) and placed
+
+        return tree == want_tree and all(same(x, s) for x, s in zip(flat, want))
+
+    def result(self) -> tuple[Callable, Callable]:
+        """``(chunk, evaluate)`` once compiled; an error in the thread is raised here."""
+        self._thread.join()
+        if "error" in self._box:
+            raise self._box["error"]
+        return self._box["programs"]
+
+
+def compile_ahead(
+    trainer: Trainer,
+    keys: jax.Array,
+    expert: Any,
+    eval_keys: Callable[[int, int], jax.Array],
+) -> Ahead | None:
+    """Start compiling the chunk and the evaluation for ``trainer.init(keys, expert)``'s
+    state before init runs; pass the result to ``run_chunks(programs=…)``.
+
+    Init compiles its own program (one rollout: ~100 s for humanoid on a GPU host, the
+    chunk's and the evaluation's as long again), so on a host with cores to spare the
+    three compile side by side. The shapes come from ``trainer.state_shapes`` (traced, not
+    run); ``eval_keys`` is ``run_chunks``'s (only its shape and placement are used). None
+    where the placement is known only from init's outputs; ``run_chunks`` then compiles
+    as before. The programs are those ``jax.jit`` would build: the same numbers.
+    """
+    shapes = trainer.state_shapes(keys, expert)
+    if shapes is None:
+        return None
+    return Ahead(trainer, shapes, eval_keys(0, 0))
+
+
 def run_chunks(
     trainer: Trainer,
     state: TrainState,
@@ -230,6 +292,7 @@ def run_chunks(
     hooks: Sequence[Hook] = (),
     log: Callable[[str], None] = print,
     check_finite: bool = True,
+    programs: Ahead | None = None,
 ) -> LoopResult:
     """Compile ``trainer.chunk`` and the evaluation for ``state`` (side by side:
     ``compile_chunk_and_evaluation``; both in ``compile_s``), then run chunks
@@ -240,11 +303,18 @@ def run_chunks(
     an evaluation after every ``eval_every``-th chunk (0: none) and after the last one, with
     ``eval_keys(chunk, iteration) -> [S, 2]``, the hooks in order, then the deadlines.
     Every evaluation, the first included, is then only run time (``eval_s``).
+    ``programs`` (``compile_ahead``, started before init) are waited for instead, where
+    they fit ``state`` (else compiled afresh); ``compile_s`` is then the wait after init.
     """
     config = trainer.config
     num_chunks = config.iterations // trainer.chunk_size
     t_compile = time.perf_counter()
-    compiled, evaluate = compile_chunk_and_evaluation(trainer, state, eval_keys(first_chunk, 0))
+    if programs is not None and programs.fits(state):
+        compiled, evaluate = programs.result()
+    else:
+        if programs is not None:
+            log("the state differs from the one compiled ahead of init; compiling again")
+        compiled, evaluate = compile_chunk_and_evaluation(trainer, state, eval_keys(first_chunk, 0))
     compile_s = time.perf_counter() - t_compile
     train_s = eval_s = slowest = 0.0
     eval_returns, eval_det, stopped = None, None, None

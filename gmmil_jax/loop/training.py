@@ -21,7 +21,15 @@ import numpy as np
 from gmmil_jax import checkpoints, costs, distributed, runs
 from gmmil_jax.config import TrainConfig, validate
 from gmmil_jax.data import ExpertData
-from gmmil_jax.loop.core import Deadline, LoopResult, TrainingDivergedError, run_chunks, to_host
+from gmmil_jax.loop.core import (
+    Ahead,
+    Deadline,
+    LoopResult,
+    TrainingDivergedError,
+    compile_ahead,
+    run_chunks,
+    to_host,
+)
 from gmmil_jax.loop.hooks import RunFolder, progress_line
 from gmmil_jax.trainer import Trainer, TrainState, check_processes, seed_keys
 
@@ -90,18 +98,24 @@ def train(
         on_run_dir(path)
     trainer = Trainer(config, cost)
     keys = seed_keys(config)
+    eval_keys = trainer.place(_fold(keys, 7))
     t0 = time.perf_counter()
+    ahead = compile_ahead(trainer, keys, expert, lambda c, it: _fold(eval_keys, it))
     start_iter, state, finished = _start_state(
         trainer, path, keys, expert, resume is not None, extended_from, warm_start, log
     )
     _announce(trainer, resume is not None, log)
     init_s = time.perf_counter() - t0
-    eval_keys = trainer.place(jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
     if finished:
         return _finished_result(trainer, path, state, start_iter, eval_keys, log)
     deadlines = stop_rules(config, stop_after_chunks, stop_by)
-    loop = _run_in_folder(trainer, path, state, start_iter, eval_keys, deadlines, log)
+    loop = _run_in_folder(trainer, path, state, start_iter, eval_keys, deadlines, ahead, log)
     return _write_summary(trainer, path, loop, eval_keys, init_s, log)
+
+
+def _fold(eval_keys: jax.Array, iteration: int) -> jax.Array:
+    """The evaluation keys ``[S, 2]`` after ``iteration``: each seed's folded with it."""
+    return jax.vmap(lambda k: jax.random.fold_in(k, iteration))(eval_keys)
 
 
 def _resolved_config(
@@ -226,7 +240,7 @@ def _finished_result(
 ) -> TrainResult:
     """A finished run, resumed: its last evaluation again (the same keys and returns) and
     its summary; nothing written."""
-    last_keys = jax.vmap(lambda k: jax.random.fold_in(k, start_iter))(eval_keys)
+    last_keys = _fold(eval_keys, start_iter)
     eval_returns, eval_det = to_host(trainer.evaluate_modes(state, last_keys))
     log(
         f"{path} is finished ({start_iter} of {trainer.config.iterations} iterations): "
@@ -255,10 +269,12 @@ def _run_in_folder(
     start_iter: int,
     eval_keys: jax.Array,
     deadlines: list[Deadline],
+    ahead: Ahead | None,
     log: Callable[[str], None],
 ) -> LoopResult:
     """``run_chunks`` from ``start_iter`` with the ``RunFolder`` and ``progress_line``
-    hooks; a divergence or a Ctrl-C says which checkpoint is kept."""
+    hooks (and the programs compiled ahead of init); a divergence or a Ctrl-C says which
+    checkpoint is kept."""
     config, ckpt_dir = trainer.config, path / "checkpoints"
     board = runs.open_board(path) if distributed.is_main_process() else None
     folder = RunFolder(path, config, trainer.chunk_size, start_iter, board)
@@ -266,12 +282,13 @@ def _run_in_folder(
         return run_chunks(
             trainer,
             state,
-            eval_keys=lambda c, it: jax.vmap(lambda k: jax.random.fold_in(k, it))(eval_keys),
+            eval_keys=lambda c, it: _fold(eval_keys, it),
             first_chunk=start_iter // trainer.chunk_size,
             eval_every=config.eval_every,
             deadlines=deadlines,
             hooks=[folder, progress_line(config, trainer.chunk_size, log)],
             log=log,
+            programs=ahead,
         )
     except TrainingDivergedError as err:
         raise TrainingDivergedError(
