@@ -117,7 +117,7 @@ def main() -> None:
     ratios = {mode: best[first] / best[mode] for mode in args.modes}
     say(f"{args.env} ({args.backend}), {os.cpu_count()} cores: " + ", ".join(
         f"{mode} {best[mode]:.1f} s ({ratios[mode]:.2f}x)" for mode in args.modes))  # fmt: skip
-    write_result(args.out, f"compile-overlap-{args.env}", info, args, runs=runs, best_s=best,
+    write_result(args.out, f"compile-start-{args.env}", info, args, runs=runs, best_s=best,
                  ratios=ratios, cpu_count=os.cpu_count())  # fmt: skip
 
 
