@@ -163,7 +163,10 @@ class Trainer:
         if sharding is None:
             return shapes if len(jax.devices()) == 1 else None
         return jax.tree.map(
-            lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes
+            lambda s: jax.ShapeDtypeStruct(
+                s.shape, s.dtype, sharding=sharding, weak_type=s.weak_type
+            ),
+            shapes,
         )
 
     # ------------------------------------------------------------------ per-run functions

@@ -244,6 +244,7 @@ class Ahead:
         """Whether ``state`` has the tree, shapes, dtypes and placement compiled for."""
         flat, tree = jax.tree.flatten(state)
         want, want_tree = jax.tree.flatten(self.shapes)
+
         def same(x: Any, s: jax.ShapeDtypeStruct) -> bool:
             t = jax.typeof(x)  # a restored checkpoint's leaves are not weakly typed
             placed = s.sharding is None or getattr(x, "sharding", None) == s.sharding
