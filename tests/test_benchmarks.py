@@ -359,7 +359,7 @@ def test_compile_overlap_times_each_start_and_writes_the_ratios(tmp_path, monkey
     overlap.main()
     assert order == ["side", "ahead", "ahead", "side"]
     assert len(ahead) == 2 and all(a is not None for a in ahead)
-    (path,) = tmp_path.glob("compile-overlap-cartpole-*.json")
+    (path,) = tmp_path.glob("compile-start-cartpole-*.json")
     doc = json.loads(path.read_text())
     assert [len(doc["runs"][k]) for k in ("side", "ahead")] == [2, 2]
     for row in doc["runs"]["side"] + doc["runs"]["ahead"]:
