@@ -107,7 +107,7 @@ def train(
     _announce(trainer, resume is not None, log)
     init_s = time.perf_counter() - t0
     if finished:
-        return _finished_result(trainer, path, state, start_iter, eval_keys, log)
+        return _finished_result(trainer, path, state, start_iter, eval_keys, ahead, log)
     deadlines = stop_rules(config, stop_after_chunks, stop_by)
     loop = _run_in_folder(trainer, path, state, start_iter, eval_keys, deadlines, ahead, log)
     return _write_summary(trainer, path, loop, eval_keys, init_s, log)
@@ -236,12 +236,15 @@ def _finished_result(
     state: TrainState,
     start_iter: int,
     eval_keys: jax.Array,
+    ahead: Ahead | None,
     log: Callable[[str], None],
 ) -> TrainResult:
-    """A finished run, resumed: its last evaluation again (the same keys and returns) and
-    its summary; nothing written."""
+    """A finished run, resumed: its last evaluation again (the same keys and returns, by the
+    evaluation compiled ahead of init where it fits) and its summary; nothing written."""
     last_keys = _fold(eval_keys, start_iter)
-    eval_returns, eval_det = to_host(trainer.evaluate_modes(state, last_keys))
+    fits = ahead is not None and ahead.fits(state)
+    evaluate = ahead.result()[1] if fits else trainer.evaluate_modes
+    eval_returns, eval_det = to_host(evaluate(state, last_keys))
     log(
         f"{path} is finished ({start_iter} of {trainer.config.iterations} iterations): "
         f"nothing changed; plot it with `python -m gmmil_jax.plot {path}`"
