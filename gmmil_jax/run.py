@@ -44,6 +44,7 @@ from gmmil_jax.config import (
 )
 from gmmil_jax.experts import ExpertError, expert_data_for, expert_warning, physics_warning
 from gmmil_jax.loop import TrainingDivergedError, train
+from gmmil_jax.loop.core import COMPILE_AHEAD
 from gmmil_jax.runs import (
     CLAIM_FILE,
     RunFolderError,
@@ -371,5 +372,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def exit_now(code: int) -> None:
+    """End the command with ``code``. Where init failed while the chunk compiles ahead of it
+    (``compile_ahead``'s thread, not a daemon), at once: the error is said, checkpoints
+    are written synchronously, and the compile's program would be thrown away anyway."""
+    compiling = any(t.name == COMPILE_AHEAD and t.is_alive() for t in threading.enumerate())
+    if code and compiling:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

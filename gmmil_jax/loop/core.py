@@ -221,6 +221,10 @@ def compile_chunk_and_evaluation(
     return chunk, box["evaluate"]
 
 
+COMPILE_AHEAD = "compile-ahead"
+"""The name of ``Ahead``'s thread."""
+
+
 class Ahead:
     """The chunk and the evaluation compiling in a background thread for the state that
     ``trainer.init`` is about to return (``compile_ahead``); ``run_chunks(programs=…)``
@@ -236,8 +240,10 @@ class Ahead:
             except BaseException as e:  # noqa: BLE001 - re-raised by result()
                 self._box["error"] = e
 
-        # A daemon thread: a failing init ends the process without waiting for the compile.
-        self._thread = threading.Thread(target=compile_both, name="compile-ahead", daemon=True)
+        # Not a daemon: a process ending while XLA compiles in a daemon thread aborts
+        # (SIGABRT at finalisation), so an error in init waits for the compile to end; the
+        # command line ends at once instead (``gmmil_jax.run``, ``COMPILE_AHEAD``).
+        self._thread = threading.Thread(target=compile_both, name=COMPILE_AHEAD)
         self._thread.start()
 
     def fits(self, state: TrainState) -> bool:
